@@ -59,3 +59,17 @@ def test_downscaling_scales_targets(tmp_path):
     assert b.shape == (3, 60, 80)
     np.testing.assert_allclose(tb["keypoints"][..., :2], ta["keypoints"][..., :2] / 2, rtol=1e-5)
     np.testing.assert_allclose(tb["boxes"], ta["boxes"] / 2, rtol=1e-5)
+
+
+def test_several_datasets_train_together_and_an_empty_one_is_named(tmp_path):
+    import pytest
+
+    from core.errors import DatasetError
+
+    a = write_toy_dataset(tmp_path / "a", 3, seed=1, negatives=1)
+    b = write_toy_dataset(tmp_path / "b", 2, seed=2, negatives=0)
+    both = KeypointDataset([a, str(b)])
+    assert len(both) == len(KeypointDataset(a)) + len(KeypointDataset(b)) == 5
+    empty = write_toy_dataset(tmp_path / "e", 0, seed=3, negatives=2)
+    with pytest.raises(DatasetError, match=str(empty.name)):
+        KeypointDataset([a, empty])

@@ -47,3 +47,23 @@ def test_shipped_model_detects_in_the_papers_mode(frame):
 def test_shipped_weights_do_not_fit_the_paper_config():
     with pytest.raises(WeightsError, match="detector_light.pt does not fit the detector config paper"):
         Detector.load(SHIPPED, "paper")
+
+
+def test_keep_modes_choose_the_paper_s_or_the_aimed_at_detection():
+    from core.errors import InputError
+    from perception.detector.detection import Detection, keep_detections
+
+    def det(x, y, score):
+        kp = np.array([[x, y - 40, 1], [x, y, 1], [x, y + 40, 1], [x + 30, y, 1]], float)
+        return Detection(np.array([x - 10, y - 50, x + 40, y + 50]), score, kp)
+
+    far, centre, weak = det(100, 100, 0.95), det(630, 370, 0.7), det(640, 360, 0.3)
+    dets = [far, centre, weak]  # most confident first
+    wh = (1280, 720)
+    assert keep_detections(dets, "most_confident", wh, 0.5) == [far]
+    assert keep_detections(dets, "aimed", wh, 0.5) == [centre]  # the weak one is nearer but below threshold
+    assert keep_detections(dets, "aimed", wh, 0.2) == [weak]
+    assert keep_detections([weak], "aimed", wh, 0.5) == [weak]  # none confident: the most confident
+    assert keep_detections(dets, "all", wh, 0.5) == dets and keep_detections([], "aimed", wh, 0.5) == []
+    with pytest.raises(InputError, match="keep mode"):
+        keep_detections(dets, "best", wh, 0.5)

@@ -101,7 +101,9 @@ def test_truth_projects_onto_keypoints_and_angles_match(gh, ud_mode):
                 x, y, w, h = a.bbox_xywh
                 inside = a.visibility > 0
                 kp = a.keypoints_px[inside]
-                assert np.all((kp[:, 0] >= x) & (kp[:, 0] <= x + w) & (kp[:, 1] >= y) & (kp[:, 1] <= y + h))
+                # (to half a pixel: a keypoint in the first pixel row can sit at y = -0.3 while boxes start at 0)
+                assert np.all((kp[:, 0] >= x - 0.5) & (kp[:, 0] <= x + w + 0.5) & (kp[:, 1] >= y - 0.5)
+                              & (kp[:, 1] <= y + h + 0.5))
                 checked += 1
     assert checked >= 8
 
@@ -245,3 +247,25 @@ def test_leaf_nodes_in_view_are_listed_with_their_pixels(gh):
     assert len(me) == 1
     assert np.allclose(me[0]["N_px"], INTR.project(X.inverse().apply(leaf.N)))
     assert me[0]["visibility"] in (1, 2)
+
+
+def test_datasets_label_what_can_be_seen_in_every_row(tmp_path):
+    from harvest.sim.scene import labelled, render_dataset
+    from perception.dataset import Dataset
+
+    small = CameraIntrinsics.l515_color_1280x720().scaled(0.25)
+    render_dataset(tmp_path / "d", 4, 2, noise="ideal", config=SMALL, intrinsics=small, distractor_share=0.0,
+                   progress=False)
+    ds = Dataset.open(tmp_path / "d")
+    nodes = [n for s in ds for n in s.nodes]
+    # a node is labelled when N or two keypoints are visible; hidden ones are left out
+    assert nodes and all(n.visibility[1] == 2 or (np.asarray(n.visibility) == 2).sum() >= 2 for n in nodes)
+    # every frame is aimed at a harvest-row node the camera can see
+    for s in ds:
+        targets = [n for n in s.nodes if n.extra["is_target"]]
+        assert len(targets) == 1 and targets[0].extra["row"] == 0
+    # background rows are labelled too (a node there looks like one of the harvest row)
+    assert any(n.extra["row"] > 0 for n in nodes)
+    hidden = type("A", (), {"visibility": np.array([1, 1, 2, 1])})()
+    assert not labelled(hidden, 2) and labelled(hidden, 1) and labelled(hidden, 0)
+    assert labelled(type("A", (), {"visibility": np.array([1, 2, 1, 1])})(), 4)  # N visible

@@ -10,7 +10,7 @@ model:
   trainable_backbone_layers: 4  # stem and stages 1-3 (strides 2-8) stay frozen: ImageNet features, and a 2-core CPU cannot afford their backward pass
   fpn_channels: 128
   anchor_sizes: [[32], [64], [128], [256]]
-  aspect_ratios: [0.5, 1.0, 2.0]
+  aspect_ratios: [1.0, 2.0, 4.0]  # height / width: node boxes are 1-6x taller than wide (U-D is 80 px)
   min_size: 360
   max_size: 640
   rpn_pre_nms_top_n_train: 600
@@ -18,11 +18,11 @@ model:
   rpn_post_nms_top_n_train: 300
   rpn_post_nms_top_n_test: 100
   rpn_batch_size_per_image: 128
-  box_batch_size_per_image: 64
+  box_batch_size_per_image: 128
   box_head_dim: 256
   keypoint_head_layers: [128, 128, 128, 128]
   box_score_thresh: 0.05
-  box_detections_per_img: 10
+  box_detections_per_img: 30  # a frame shows up to ~25 annotated nodes (harvest and background rows)
 augment:
   brightness: [0.8, 1.5]
   contrast: [0.6, 1.3]
@@ -31,13 +31,13 @@ augment:
   hflip: 0.5
 train:
   batch_size: 4
-  iterations: 1500
+  iterations: 4000
   lr: 0.01
-  lr_steps: [1200]
+  lr_steps: [3200]
   gamma: 0.1
   warmup_iterations: 100
   clip_grad_norm: 10.0
-  checkpoint_every: 25
+  checkpoint_every: 50
   log_every: 10
   seed: 0
   num_workers: 1

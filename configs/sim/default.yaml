@@ -1,12 +1,14 @@
 # Synthetic greenhouse (harvest.sim.scene.SceneConfig). Lengths in metres unless the key
 # says mm; angles in degrees. `harvest synth --config default` uses this file; other files
 # in this folder can change any key (unknown keys are errors).
-plants_in_row: 7                 # harvest row (row 0, annotated), along +x at y = 0
+plants_in_row: 7                 # harvest row (row 0), along +x at y = 0
 plant_spacing_m: [0.25, 0.40]
 background_rows_m: [0.4, 1.3]    # rows behind the harvest row (each jittered +-0.1 m)
 background_plants_per_row: 11
-annotate_rows: [0]
+target_rows: [0]                 # rows the camera is aimed at
+annotate_rows: null              # rows whose nodes are annotated (null: every row)
 annotate_max_distance_m: 1.5     # nodes farther from the camera are not annotated
+annotate_min_visible: 2          # datasets: annotate a node when N or this many keypoints are visible
 stem_diameter_mm: [9.0, 14.0]
 peduncle_diameter_mm: [6.0, 8.0]
 alpha_up_deg: [40.0, 150.0]      # angle between peduncle and stem above at N

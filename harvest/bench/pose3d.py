@@ -91,7 +91,7 @@ def _cases(n_nodes: int, per_gh: int, seed: int, crop: int, noises, pbar, stats:
         stats["greenhouses"] = g
         gh = Greenhouse.generate(gh_seed)
         rng = np.random.default_rng([seed, g, 1])
-        targets = [n for n in gh.nodes if n.row in gh.config.annotate_rows]
+        targets = [n for n in gh.nodes if n.row in gh.config.target_rows]
         rng.shuffle(targets)
         for node in targets[:per_gh]:
             if made >= n_nodes:

@@ -25,8 +25,9 @@ def register(sub) -> None:
     p.add_argument("--data", required=True, metavar="DIR", help="labelled dataset folder or COCO JSON")
     p.add_argument("--out", required=True, metavar="REPORT", help="report folder (created)")
     p.add_argument("--config", default=None, help="detector config for a bare weights file (paper, light, path)")
-    p.add_argument("--keep", choices=("most_confident", "all"), default=None,
-                   help="detections kept per image (default: the config's; the paper keeps the most confident)")
+    p.add_argument("--keep", choices=("most_confident", "aimed", "all"), default=None,
+                   help="detections kept per image (default: the config's; the paper keeps the most confident; "
+                        "aimed: the confident one nearest the image centre). The report compares all three.")
     p.add_argument("--gt", choices=("target", "all"), default="target",
                    help="truth: the node each frame is aimed at (synthetic sets mark it; default) or every node")
     p.add_argument("--score-threshold", type=float, default=None,

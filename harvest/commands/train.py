@@ -1,4 +1,4 @@
-"""``harvest train CONFIG --data DIR --out RUN``: train the peduncle-node detector."""
+"""``harvest train CONFIG --data DIR [DIR ...] --out RUN``: train the peduncle-node detector."""
 
 from __future__ import annotations
 
@@ -9,7 +9,8 @@ Train the Keypoint R-CNN peduncle-node detector (1 class, keypoints U, N, D, P).
 
 CONFIG is a name in configs/detector/ (paper: ResNet50-FPN as in Ci et al.; light:
 EfficientNet-Lite0-FPN for a CPU) or a YAML path. DIR is any dataset `harvest synth`
-writes, or a COCO Annotator / CVAT COCO-keypoints export. The run folder RUN gets
+writes, or a COCO Annotator / CVAT COCO-keypoints export; several DIRs are used together
+(e.g. synthetic scenes and your own labelled images). The run folder RUN gets
 config.yaml, checkpoint.pt (resume), weights.pt (inference) and metrics.jsonl.
 
 Running again with the same RUN resumes from its checkpoint (--no-resume starts over).
@@ -22,7 +23,8 @@ def register(sub) -> None:
     p = sub.add_parser("train", help="train the peduncle-node keypoint detector", description=DESCRIPTION,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("config", metavar="CONFIG", help="detector config: paper, light or a YAML path")
-    p.add_argument("--data", required=True, metavar="DIR", help="training dataset folder or COCO JSON")
+    p.add_argument("--data", required=True, nargs="+", metavar="DIR",
+                   help="training dataset folder(s) or COCO JSON file(s)")
     p.add_argument("--out", required=True, metavar="RUN", help="run folder (created; resumed if it has a checkpoint)")
     p.add_argument("--iterations", type=int, default=None, metavar="N",
                    help="stop after N iterations in all (default: the config's train.iterations)")
@@ -46,7 +48,7 @@ def run(args) -> int:
     cfg = load_detector_config(args.config)
     if args.seed is not None:
         cfg = cfg.model_copy(update={"train": cfg.train.model_copy(update={"seed": args.seed})})
-    summary = train(cfg, args.data, args.out, resume=not args.no_resume, iterations=args.iterations,
+    summary = train(cfg, args.data if len(args.data) > 1 else args.data[0], args.out, resume=not args.no_resume, iterations=args.iterations,
                     device=args.device, progress=not args.no_progress,
                     weights_dtype=torch.float16 if args.half_weights else torch.float32)
     if int(os.environ.get("RANK", "0")) != 0:

@@ -45,11 +45,22 @@ class SceneConfig(ConfigModel):
     background_rows_m: list[float] = Field(default_factory=lambda: [0.4, 1.3])
     """Offsets of background rows behind the harvest row [m] (each jittered by +-0.1 m)."""
     background_plants_per_row: int = Field(11, ge=0, le=40)
-    annotate_rows: list[int] = Field(default_factory=lambda: [0])
-    """Rows whose peduncle nodes are annotated (0 = the harvest row)."""
+    target_rows: list[int] = Field(default_factory=lambda: [0])
+    """Rows the camera is aimed at (0 = the harvest row)."""
+    annotate_rows: list[int] | None = None
+    """Rows whose peduncle nodes are annotated; ``null`` (default): every row. A node of a
+    background row looks like one of the harvest row; leaving it out would teach a detector
+    that what it sees is not a node. Depth tells the rows apart (the paper's section 4.2)."""
     annotate_max_distance_m: float = Field(1.5, gt=0)
     """Nodes whose N is farther from the camera are not annotated (the paper labelled the
     nodes of the row in front, 0.5-0.8 m away)."""
+    annotate_min_visible: int = Field(2, ge=0, le=4)
+    """In datasets (``render_dataset``), a node is annotated when its N is visible or at least
+    this many of its four keypoints are, as a person labels what they can see; 0 annotates
+    every node in view, hidden or not."""
+
+    def annotates(self, row: int) -> bool:
+        return self.annotate_rows is None or row in self.annotate_rows
     stem_diameter_mm: tuple[float, float] = (9.0, 14.0)
     peduncle_diameter_mm: tuple[float, float] = (6.0, 8.0)
     alpha_up_deg: tuple[float, float] = (40.0, 150.0)
@@ -158,7 +169,7 @@ class Greenhouse:
         X_C_W = X_W_C.inverse()
         found = []
         for lf in self.distractors:
-            if lf.row not in self.config.annotate_rows:
+            if not self.config.annotates(lf.row):
                 continue
             p = X_C_W.apply(lf.N)
             if p[2] <= 1e-3 or np.linalg.norm(p) > self.config.annotate_max_distance_m:
@@ -203,7 +214,7 @@ class Greenhouse:
         frame = RGBDFrame(out.color, depth.astype(np.float32), intrinsics, timestamp_s, X_W_C)
         anns = []
         for node in self.nodes:
-            if node.row not in self.config.annotate_rows:
+            if not self.config.annotates(node.row):
                 continue
             ann = annotate_node(node, X_W_C, intrinsics, mesh, mode, self.config.ud_image_px,
                                 self.config.ud_fixed_mm / 1000, viewpoint, node.node_id == target_node_id)
@@ -281,7 +292,7 @@ def annotated_nodes_in_view(gh: Greenhouse, X_W_C: Transform, intrinsics: Camera
     X_C_W = X_W_C.inverse()
     ids = []
     for n in gh.nodes:
-        if n.row not in gh.config.annotate_rows:
+        if not gh.config.annotates(n.row):
             continue
         p = X_C_W.apply(n.N)
         if p[2] <= 1e-3 or np.linalg.norm(p) > gh.config.annotate_max_distance_m:
@@ -296,17 +307,17 @@ def _choose_view(gh: Greenhouse, cfg: SceneConfig, intr: CameraIntrinsics, viewp
     """Target node and camera pose. Leaf-aimed frames prefer poses with no peduncle node in
     view (upper, truss-free leaves first), so that distractor-only frames exist."""
     if not aim_leaf:
-        cands = [n for n in gh.nodes if n.row in cfg.annotate_rows]
+        cands = [n for n in gh.nodes if n.row in cfg.target_rows]
         for _ in range(20):
             target = cands[int(rng.integers(len(cands)))]
             X = _pick_pose(gh, target, viewpoint, rng, aim_jitter_deg)
             if X is not None:
                 return X, target
         raise InputError("could not place a camera in this greenhouse; check the scene config")
-    leaves = [n for n in gh.distractors if n.row == 0]
+    leaves = [n for n in gh.distractors if n.row in cfg.target_rows]
     top = []
     for plant in gh.plants:
-        if plant.row != 0 or not plant.nodes:
+        if plant.row not in cfg.target_rows or not plant.nodes:
             continue
         z_max = max(n.N[2] for n in plant.nodes)
         top += [lf for lf in plant.leaves if lf.N[2] > z_max + 0.15]
@@ -323,6 +334,13 @@ def _choose_view(gh: Greenhouse, cfg: SceneConfig, intr: CameraIntrinsics, viewp
     if fallback is None:
         raise InputError("could not place a camera at a leaf node in this greenhouse; check the scene config")
     return fallback
+
+
+def labelled(ann: NodeAnnotation, min_visible: int) -> bool:
+    """Whether a person would label this node: its N is visible or at least ``min_visible``
+    of its keypoints are (``min_visible`` 0: every node in view)."""
+    vis = np.asarray(ann.visibility)
+    return min_visible == 0 or bool(vis[1] == 2) or int((vis == 2).sum()) >= min_visible
 
 
 def render_dataset(out_dir: str | Path, frames: int, seed: int, noise: str = "l515",
@@ -391,9 +409,13 @@ def render_dataset(out_dir: str | Path, frames: int, seed: int, noise: str = "l5
             rng = np.random.default_rng(np.random.SeedSequence([int(seed), i, 0xF2]))
             viewpoint = viewpoints[i % len(viewpoints)]
             aim_leaf = rng.random() < distractor_share
-            X, target = _choose_view(gh, cfg, intr, viewpoint, aim_leaf, rng, aim_jitter_deg)
-            frame, anns = gh.render(X, intr, noise, rng, viewpoint=viewpoint, target_node_id=target.node_id,
-                                    timestamp_s=i / 30.0)
+            for _attempt in range(8):  # aimed at a peduncle node: one the camera can see
+                X, target = _choose_view(gh, cfg, intr, viewpoint, aim_leaf, rng, aim_jitter_deg)
+                frame, anns = gh.render(X, intr, noise, rng, viewpoint=viewpoint, target_node_id=target.node_id,
+                                        timestamp_s=i / 30.0)
+                anns = [a for a in anns if labelled(a, cfg.annotate_min_visible)]
+                if aim_leaf or any(a.extra["is_target"] for a in anns):
+                    break
             extra = {"viewpoint": viewpoint, "noise": noise, "seed": int(seed), "frame_index": i,
                      "distractor_only": bool(aim_leaf and not anns), "target_kind": target.kind,
                      "target_node_id": int(target.node_id), "greenhouse_seed": gh.seed,

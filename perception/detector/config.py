@@ -96,8 +96,10 @@ class TrainConfig(ConfigModel):
 
 
 class InferenceConfig(ConfigModel):
-    keep: Literal["most_confident", "all"] = "most_confident"
-    """``most_confident``: the paper's mode, one detection per image."""
+    keep: Literal["most_confident", "aimed", "all"] = "most_confident"
+    """``most_confident``: the paper's mode, one detection per image; ``aimed``: the
+    confident detection nearest the image centre; ``all`` (see
+    :func:`perception.detector.detection.keep_detections`)."""
     score_threshold: float = Field(0.5, ge=0, le=1)
 
 

@@ -85,14 +85,19 @@ def augment(img: np.ndarray, target: dict, cfg: AugmentConfig, rng: np.random.Ge
 class KeypointDataset(torch.utils.data.Dataset):
     """Training view of a dataset: (image tensor (3, H, W) in [0, 1], target dict)."""
 
-    def __init__(self, dataset: Dataset | str | Path, augment_cfg: AugmentConfig | None = None, seed: int = 0,
-                 short_side: int | None = None):
-        ds = dataset if isinstance(dataset, Dataset) else Dataset.open(dataset)
-        self.samples = [s for s in ds.samples if keep_sample(s)]
-        if not self.samples:
-            raise DatasetError(
-                f"dataset {ds.root} has no image with a labelled peduncle-node keypoint "
-                f"({len(ds.samples)} images, {ds.num_nodes} nodes); nothing to train on")
+    def __init__(self, dataset: Dataset | str | Path | list, augment_cfg: AugmentConfig | None = None,
+                 seed: int = 0, short_side: int | None = None):
+        """``dataset``: one dataset (folder, COCO JSON or an open :class:`Dataset`) or a list
+        of them, used together."""
+        self.samples = []
+        for d in dataset if isinstance(dataset, (list, tuple)) else [dataset]:
+            ds = d if isinstance(d, Dataset) else Dataset.open(d)
+            kept = [s for s in ds.samples if keep_sample(s)]
+            if not kept:
+                raise DatasetError(
+                    f"dataset {ds.root} has no image with a labelled peduncle-node keypoint "
+                    f"({len(ds.samples)} images, {ds.num_nodes} nodes); nothing to train on")
+            self.samples += kept
         self.augment_cfg = augment_cfg
         self.seed = seed
         self.epoch = 0

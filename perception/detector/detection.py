@@ -56,3 +56,30 @@ class Detection:
     @classmethod
     def from_dict(cls, d: dict) -> Detection:
         return cls(np.asarray(d["box"]), float(d["score"]), np.asarray(d["keypoints"]))
+
+
+KEEP_MODES = ("most_confident", "aimed", "all")
+"""Which detections of an image are kept: ``most_confident`` (the paper's mode, one),
+``aimed`` (one: of the confident detections, the one whose N is nearest the image centre,
+the point the camera is aimed at), ``all``."""
+
+
+def keep_detections(dets: list[Detection], keep: str, image_wh: tuple[int, int],
+                    score_threshold: float) -> list[Detection]:
+    """Apply a :data:`KEEP_MODES` mode to ``dets`` (most confident first).
+
+    ``aimed`` keeps the detection nearest the image centre among those scoring at least
+    ``score_threshold`` (the most confident one when none does): a robot that aims its
+    camera at a node wants that node, not the most confident of its neighbours."""
+    if keep not in KEEP_MODES:
+        raise InputError(f"unknown keep mode {keep!r}; use one of {', '.join(KEEP_MODES)}")
+    dets = list(dets)
+    if keep == "all" or not dets:
+        return dets
+    if keep == "most_confident":
+        return dets[:1]
+    centre = np.asarray(image_wh, float) / 2.0
+    good = [d for d in dets if d.score >= score_threshold]
+    if not good:
+        return dets[:1]
+    return [min(good, key=lambda d: float(np.linalg.norm(d.keypoints_px[1] - centre)))]

@@ -15,7 +15,7 @@ import torch
 
 from core.errors import InputError
 from perception.detector.config import DetectorConfig, load_detector_config
-from perception.detector.detection import Detection
+from perception.detector.detection import Detection, keep_detections
 from perception.detector.model import WeightsError, build_model, load_weights
 from perception.detector.train import CONFIG, WEIGHTS
 
@@ -95,13 +95,13 @@ class Detector:
             scores = o["scores"].cpu().numpy()
             order = np.argsort(-scores, kind="stable")
             order = order[scores[order] >= thr]
-            if keep == "most_confident":
-                order = order[:1]
             boxes = o["boxes"].cpu().numpy() * np.array([sx, sy, sx, sy])
             kps = o["keypoints"].cpu().numpy() * np.array([sx, sy, 1.0])
             kscores = o["keypoints_scores"].cpu().numpy()
-            result.append([Detection(boxes[i], float(scores[i]),
-                                     np.concatenate([kps[i, :, :2], kscores[i, :, None]], axis=1)) for i in order])
+            dets = [Detection(boxes[i], float(scores[i]), np.concatenate([kps[i, :, :2], kscores[i, :, None]], axis=1))
+                    for i in order]
+            h, w = images[len(result)].shape[:2]
+            result.append(keep_detections(dets, keep, (w, h), self.config.inference.score_threshold))
         return result
 
     def detect(self, image: np.ndarray, keep: str | None = None, score_threshold: float | None = None) -> list[Detection]:

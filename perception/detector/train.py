@@ -58,10 +58,10 @@ def save_config(config: DetectorConfig, path: Path) -> None:
     path.write_text(yaml.safe_dump(config.model_dump(mode="json"), sort_keys=False))
 
 
-def train(config: DetectorConfig, data: str | Path, out: str | Path, *, resume: bool = True,
+def train(config: DetectorConfig, data: str | Path | list, out: str | Path, *, resume: bool = True,
           iterations: int | None = None, device: str | None = None, progress: bool = True,
           weights_dtype: torch.dtype = torch.float32) -> dict:
-    """Train ``config`` on the dataset at ``data`` into the run folder ``out``.
+    """Train ``config`` on the dataset at ``data`` (or a list of datasets) into the run folder ``out``.
 
     Returns a summary dict (iterations done, last loss, seconds, run folder).
     ``iterations`` overrides ``config.train.iterations`` (a run can stop early and resume).

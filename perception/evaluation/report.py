@@ -24,7 +24,7 @@ import numpy as np
 from core.serialize import to_jsonable
 from perception import KEYPOINT_NAMES
 from perception.dataset import Dataset, Sample
-from perception.detector.detection import Detection
+from perception.detector.detection import Detection, keep_detections
 from perception.evaluation import metrics as M
 
 VIEWPOINTS: tuple[str, ...] = ("V1", "V2", "V3", "V4", "V5")
@@ -265,15 +265,20 @@ def markdown(result: dict, title: str = "Detector evaluation") -> str:
     L += [f"Distractor frames (aimed at a leaf node) with a detection on no peduncle node "
           f"(score >= {result['settings']['score_threshold']}): "
           f"{fp['n_with_detection']} of {fp['n_frames']} ({_f(100 * fp['rate'] if fp['n_frames'] else float('nan'), 1)} %).", ""]
-    if result.get("all_detections"):
-        a = result["all_detections"]
-        d = a["detection"]
-        L += ["Same images with every detection kept (not only the most confident): AP@0.5 "
-              f"{_f(d['0.5']['ap_all_point'])}, AP@0.75 {_f(d['0.75']['ap_all_point'])}, AP@0.5:0.95 "
-              f"{_f(d['0.5:0.95']['ap_all_point'])}, F1@0.5 {_f(d['0.5']['f1'])}, PDJ@0.2 mean "
-              f"{_f(a['pdj']['0.2']['mean'], 1)} % (U {_f(a['pdj']['0.2']['per_keypoint']['U'], 1)}, "
-              f"N {_f(a['pdj']['0.2']['per_keypoint']['N'], 1)}, D {_f(a['pdj']['0.2']['per_keypoint']['D'], 1)}, "
-              f"P {_f(a['pdj']['0.2']['per_keypoint']['P'], 1)}), OKS AP {_f(a['coco']['keypoints']['ap'])}.", ""]
+    if result.get("selections"):
+        L += ["## The same detections, kept and judged other ways", "",
+              "Paper's mode: the most confident detection against the aimed-at node. Aimed: the confident "
+              "detection nearest the image centre against the aimed-at node. Every detection: all kept, against "
+              "every annotated node (the detector's own accuracy on everything it should find).", "",
+              "| kept | truth | AP@0.5 | AP@0.75 | AP@0.5:0.95 | F1@0.5 | PDJ@0.2 mean | U | N | D | P | OKS AP | leaf FP frames |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        for name, a in result["selections"].items():
+            d, p02, fp = a["detection"], a["pdj"]["0.2"], a["false_positives"]
+            L.append(f"| {name} | {a['gt_mode']} | {_f(d['0.5']['ap_all_point'])} | {_f(d['0.75']['ap_all_point'])} | "
+                     f"{_f(d['0.5:0.95']['ap_all_point'])} | {_f(d['0.5']['f1'])} | {_f(p02['mean'], 1)} | "
+                     + " | ".join(_f(p02['per_keypoint'][k], 1) for k in "UNDP")
+                     + f" | {_f(a['coco']['keypoints']['ap'])} | {fp['n_with_detection']}/{fp['n_frames']} |")
+        L.append("")
     L += ["## Keypoints: detection-wise PDJ (paper table 4)", "", "| f | <50% | 50% (2/4) | 75% (3/4) | 100% (4/4) |",
           "|---|---|---|---|---|"]
     for f in ("0.05", "0.1", "0.2"):
@@ -408,12 +413,17 @@ def evaluate_detector(detector, dataset: Dataset, out: str | Path | None, *, kee
     thr = detector.config.inference.score_threshold if score_threshold is None else score_threshold
     keep = keep or detector.config.inference.keep
     preds_all, times = run_detector(detector, dataset, score_threshold=0.05, progress=progress, keep="all")
-    preds = [p[:1] for p in preds_all] if keep == "most_confident" else preds_all  # sorted by score
+    sizes = [(s.width, s.height) for s in dataset.samples]
+    preds = [keep_detections(p, keep, wh, thr) for p, wh in zip(preds_all, sizes)]
     result = evaluate(dataset, preds, angles=angles and all(s.has_depth for s in dataset.samples),
                       pose_method=pose_method, score_threshold=thr, gt_mode=gt_mode, progress=progress)
-    if keep == "most_confident":
-        every = evaluate(dataset, preds_all, angles=False, score_threshold=thr, gt_mode=gt_mode)["overall"]
-        result["all_detections"] = {k: every[k] for k in ("detection", "pdj", "coco", "false_positives")}
+    result["selections"] = {}
+    for name, mode, truth in (("paper's mode (most confident)", "most_confident", gt_mode),
+                              ("aimed (nearest the centre)", "aimed", gt_mode), ("every detection", "all", "all")):
+        chosen = [keep_detections(p, mode, wh, thr) for p, wh in zip(preds_all, sizes)]
+        o = evaluate(dataset, chosen, angles=False, score_threshold=thr, gt_mode=truth)["overall"]
+        result["selections"][name] = {"keep": mode, "gt_mode": truth,
+                                      **{k: o[k] for k in ("detection", "pdj", "coco", "false_positives")}}
     result["meta"] = {"detector": detector.config.name, "weights": detector.source, "dataset": str(dataset.root),
                       "keep": keep, "median_inference_ms": float(np.median(times) * 1e3) if times else None}
     if out is None:
