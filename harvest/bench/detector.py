@@ -2,8 +2,10 @@
 
 Renders (or reuses, with --data) a synthetic test set from seeds never used in training
 (the shipped model trained on seed 1000; the test set uses --test-seed, default 5000;
---quick: 30 images, else 100), runs the shipped light model in the paper's mode and reports
-section 2.3's figures: AP (all-point and COCO) and F1 at IoU 0.5 / 0.75 / 0.5:0.95, PDJ
+--quick: 30 images, else 100), runs the shipped light model and reports section 2.3's
+figures, for three selections: the paper's mode (most confident detection) and ``aimed``
+(the confident detection nearest the image centre) against the aimed-at node, and every
+detection against every labelled node: AP (all-point and COCO) and F1 at IoU 0.5 / 0.75 / 0.5:0.95, PDJ
 at f = 0.05 / 0.1 / 0.2 per keypoint, OKS AP, angle MAE / MRE (alpha-anno, alpha-kp,
 alpha-4kp) and leaf-node false positives on frames aimed at leaf nodes.
 
@@ -34,6 +36,10 @@ def add_arguments(p) -> None:
     p.add_argument("--frames", type=int, default=None, help="test images (default 100, --quick 30)")
     p.add_argument("--cache", default="/tmp/harvest-bench-detector", help="where rendered test sets are kept")
     p.add_argument("--report", default=None, help="also write the full evaluation report here")
+    p.add_argument("--keep", choices=("most_confident", "aimed"), default="aimed",
+                   help="selection for the angle figures and the detailed tables (default aimed: the confident "
+                        "detection nearest the image centre, as the harvest cycle chooses); the table of "
+                        "selections shows the paper's mode beside it")
 
 
 def _test_set(args, n: int):
@@ -42,9 +48,14 @@ def _test_set(args, n: int):
     if args.data:
         ds = Dataset.open(args.data)
         return Dataset(ds.root, ds.samples[:n], ds.info)
-    from harvest.sim.scene import render_dataset
+    import hashlib
+    import json
 
-    root = Path(args.cache) / f"seed{args.test_seed}-n{n}"
+    from harvest.sim.scene import SceneConfig, render_dataset
+
+    # the cache key includes the scene defaults, so a changed labelling policy re-renders
+    key = hashlib.sha1(json.dumps(SceneConfig().model_dump(mode="json"), sort_keys=True).encode()).hexdigest()[:8]
+    root = Path(args.cache) / f"seed{args.test_seed}-n{n}-{key}"
     if not (root / "annotations.json").exists():
         render_dataset(root, n, args.test_seed, overwrite=True, progress=False)
     return Dataset.open(root)
@@ -72,7 +83,7 @@ def run(args) -> BenchResult:
     t0 = time.perf_counter()
     ds = _test_set(args, n)
     light = Detector.load(args.weights, args.config, device="cpu")
-    result, _ = evaluate_detector(light, ds, args.report, progress=False)
+    result, _ = evaluate_detector(light, ds, args.report, keep=args.keep, progress=False)
     o = result["overall"]
     det, pdj, ang = o["detection"], o["pdj"], o.get("angles", {})
 
@@ -86,7 +97,16 @@ def run(args) -> BenchResult:
     t_paper = _time(paper, images[: (2 if args.quick else 4)])
 
     tables = []
-    t = Table("Node detection (target node of each frame)", ["IoU", "AP all-point", "AP COCO 101", "F1", "precision", "recall"])
+    t = Table("Selections: which detection counts, against which truth",
+              ["kept", "truth", "AP@0.5", "F1@0.5", "PDJ@0.2 mean", "U", "N", "D", "P", "leaf FP frames"])
+    for name, a in result["selections"].items():
+        p02 = a["pdj"]["0.2"]
+        t.add(name, a["gt_mode"], a["detection"]["0.5"]["ap_all_point"], a["detection"]["0.5"]["f1"], p02["mean"],
+              *[p02["per_keypoint"][k] for k in "UNDP"],
+              f"{a['false_positives']['n_with_detection']}/{a['false_positives']['n_frames']}")
+    tables.append(t)
+    t = Table(f"Node detection (keep: {args.keep}; the aimed-at node of each frame)",
+              ["IoU", "AP all-point", "AP COCO 101", "F1", "precision", "recall"])
     for k in ("0.5", "0.75", "0.5:0.95"):
         t.add(k, det[k]["ap_all_point"], det[k]["ap_coco101"], det[k]["f1"], det[k]["precision"], det[k]["recall"])
     tables.append(t)
@@ -115,14 +135,17 @@ def run(args) -> BenchResult:
     mae_ok = bool(ang) and all(
         np.isfinite(ang["alpha_kp"][s]["mae_deg"]) and ang["alpha_kp"][s]["mae_deg"] <= 1.5 * ang["alpha_anno"][s]["mae_deg"]
         for s in ("up", "down"))
-    passed = {
-        "AP@0.5 >= 0.95": det["0.5"]["ap_all_point"] >= 0.95,
-        "mean PDJ@0.2 >= 94 %": p02["mean"] >= 94.0,
-        "every keypoint PDJ@0.2 >= 90 %": all(p02["per_keypoint"][k] >= 90.0 for k in "UNDP"),
-        "alpha-kp MAE <= 1.5 x alpha-anno MAE": mae_ok,
+    passed = {}
+    for name, a in result["selections"].items():
+        q = a["pdj"]["0.2"]
+        passed[f"AP@0.5 >= 0.95 ({name})"] = a["detection"]["0.5"]["ap_all_point"] >= 0.95
+        passed[f"mean PDJ@0.2 >= 94 %, every keypoint >= 90 % ({name})"] = (
+            q["mean"] >= 94.0 and all(q["per_keypoint"][k] >= 90.0 for k in "UNDP"))
+    passed.update({
+        f"alpha-kp MAE <= 1.5 x alpha-anno MAE (keep: {args.keep})": mae_ok,
         "leaf-node detections in <= 2 % of distractor frames": fp["n_frames"] > 0 and fp["rate"] <= 0.02,
         "light median <= 300 ms per 1280x720 image": t_light["median_ms"] <= 300.0,
-    }
+    })
     figures = {
         "test_set": {"root": str(ds.root), "images": len(ds), "seed": args.test_seed if not args.data else None},
         "weights": str(args.weights),
