@@ -138,9 +138,13 @@ class GroundTruthKeypoints:
         truth = getattr(cam, "last_truth", None)
         if truth is None:
             raise HarvestError("keypoints.source ground_truth needs the simulated camera (it has no truth)")
+        gh = getattr(cam, "greenhouse", None)
+        rows = gh.config.target_rows if gh is not None else [0]
         out = []
         intr = frame.intrinsics
         for a in truth:
+            if a.extra.get("row", 0) not in rows:
+                continue  # the oracle knows the harvest row (a detector also sees the rows behind)
             if a.visibility[1] == 0 or not np.all(intr.contains(a.keypoints_px)):
                 continue  # a detector reports keypoints inside the image only
             out.append(Candidate(a.keypoints_px, a.bbox_xywh, 1.0 if a.visibility[1] == 2 else 0.6, "ground_truth",
@@ -156,6 +160,22 @@ def choose(candidates: list[Candidate], expect_px, min_score: float) -> Candidat
     good = [c for c in candidates if c.score >= min_score] or candidates
     expect = np.asarray(expect_px, float)
     return min(good, key=lambda c: (float(np.linalg.norm(c.keypoints_px[1] - expect)) - 200.0 * c.score))
+
+
+def depth_gate(candidates: list[Candidate], frame, expect_z_m: float, max_offset_m: float) -> list[Candidate]:
+    """The candidates whose N has depth within ``max_offset_m`` of ``expect_z_m`` (the median
+    of the valid depth in a 7x7 window at N); one without depth there stays (the 3D stage
+    will say why it cannot lift it)."""
+    depth = frame.depth_m
+    h, w = depth.shape[:2]
+    keep = []
+    for c in candidates:
+        u, v = np.round(np.asarray(c.keypoints_px[1], float)).astype(int)
+        win = depth[max(v - 3, 0):min(v + 4, h), max(u - 3, 0):min(u + 4, w)]
+        valid = win[np.isfinite(win) & (win > 0)]
+        if valid.size == 0 or abs(float(np.median(valid)) - expect_z_m) <= max_offset_m:
+            keep.append(c)
+    return keep
 
 
 # ---------------------------------------------------------------------------- results
@@ -482,7 +502,10 @@ class HarvestCycle:
         frame = camera.capture()
         timings["capture_ms"] += (time.perf_counter() - t) * 1e3
         view = View(viewpoint, q, X_B_T, X_B_C, frame)
-        perceive(view, cell.keypoints, camera, cell.config.perception, expect_B, timings, enter)
+        # a sim_row scan pose aims the camera on the arm at the node from view_distance_m
+        aimed = cell.config.scan.kind == "sim_row" and cell.calibration.mounting == "eye_in_hand"
+        perceive(view, cell.keypoints, camera, cell.config.perception, expect_B, timings, enter,
+                 aim_depth_m=cell.config.perception.view_distance_m if aimed else None)
         return view
 
     def _second_view_joints(self, points_B: dict | None, viewpoint: str, X_B_C1: Transform | None = None,
@@ -576,10 +599,12 @@ class HarvestCycle:
 
 
 def perceive(view: View, keypoints, camera, pc, expect_B=None, timings: dict | None = None,
-             enter: Callable | None = None) -> View:
+             enter: Callable | None = None, aim_depth_m: float | None = None) -> View:
     """Detect, choose, lift to 3D and transform to B for one captured ``view`` (its frame and
     X_B_C set); fills ``candidates``, ``chosen``, ``pose``, ``points_B``, ``quality_ok``.
-    ``expect_B``: where the node should be (second view), else the image centre is preferred."""
+    ``expect_B``: where the node should be (second view), else the image centre is preferred.
+    Candidates whose depth at N is more than ``pc.max_depth_offset_m`` off the expected node's
+    (``expect_B``'s, else ``aim_depth_m`` when given) are not chosen: another row's nodes."""
     from perception.pose3d import estimate_node_pose
 
     timings = timings if timings is not None else {"detect_ms": 0.0, "pose3d_ms": 0.0}
@@ -590,9 +615,12 @@ def perceive(view: View, keypoints, camera, pc, expect_B=None, timings: dict | N
     view.candidates = cands = keypoints.find(frame, camera)
     intr = frame.intrinsics
     if expect_B is not None:
-        expect_px = intr.project(X_B_C.inverse().apply(np.asarray(expect_B, float)))
+        expect_C = X_B_C.inverse().apply(np.asarray(expect_B, float))
+        expect_px, expect_z = intr.project(expect_C), float(expect_C[2])
     else:
-        expect_px = np.array([intr.width / 2, intr.height / 2])
+        expect_px, expect_z = np.array([intr.width / 2, intr.height / 2]), aim_depth_m
+    if pc.max_depth_offset_m is not None and expect_z is not None:
+        cands = depth_gate(cands, frame, expect_z, pc.max_depth_offset_m)
     view.chosen = choose(cands, expect_px, keypoints.min_score)
     timings["detect_ms"] += (time.perf_counter() - t) * 1e3
     if view.chosen is None:

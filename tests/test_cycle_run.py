@@ -242,3 +242,27 @@ def test_a_peduncle_seen_end_on_or_a_fit_the_camera_sees_through_is_not_trusted(
     assert looks[0].quality_ok, looks[0].quality_reason
     assert not looks[1].quality_ok and "end-on" in looks[1].quality_reason
     assert not looks[2].quality_ok and "sees through the fitted down" in looks[2].quality_reason
+
+
+def test_depth_gate_drops_another_row_s_node_and_keeps_one_without_depth():
+    from core.camera import CameraIntrinsics
+    from core.frame import RGBDFrame
+    from harvest.cycle import Candidate, choose, depth_gate
+
+    intr = CameraIntrinsics.l515_color_1280x720().scaled(0.5)
+    depth = np.full((intr.height, intr.width), 0.5, np.float32)
+    depth[:, 320:] = 1.1  # the right part of the image sees a row 0.6 m behind
+    depth[:, 600:] = 0.0  # and the far right has no depth
+    frame = RGBDFrame(np.zeros((intr.height, intr.width, 3), np.uint8), depth, intr)
+
+    def cand(u, score):
+        kp = np.array([[u, 140.0], [u, 180.0], [u, 220.0], [u + 30, 180.0]])
+        return Candidate(kp, np.array([u - 10, 130, 50, 100.0]), score, "detector")
+
+    near, behind, blind = cand(300, 0.6), cand(330, 0.99), cand(620, 0.7)
+    kept = depth_gate([near, behind, blind], frame, 0.5, 0.2)
+    assert [id(c) for c in kept] == [id(near), id(blind)]
+    # without the gate the confident node of the row behind, nearer the centre, would be chosen
+    assert choose([near, behind], (320, 180), 0.5) is behind
+    assert choose(kept[:1], (320, 180), 0.5) is near
+    assert depth_gate([behind], frame, 1.0, 0.2)[0] is behind

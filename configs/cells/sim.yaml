@@ -26,6 +26,7 @@ perception:
   max_views: 4
   view_distance_m: 0.5
   view_offset_deg: 45.0
+  max_depth_offset_m: 0.2     # a detection this far off the aimed-at depth is another row's node
 planning:
   robot: ur5e
   cutter: default
