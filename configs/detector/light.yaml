@@ -31,9 +31,9 @@ augment:
   hflip: 0.5
 train:
   batch_size: 4
-  iterations: 4000
+  iterations: 4600
   lr: 0.01
-  lr_steps: [3200]
+  lr_steps: [3800]
   gamma: 0.1
   warmup_iterations: 100
   clip_grad_norm: 10.0
