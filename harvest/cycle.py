@@ -397,7 +397,8 @@ class HarvestCycle:
         best = view
         # more views while the estimate is not trusted: the other preferred viewpoints around
         # the estimated node, then the first view swung 20 deg either way about it (or, with no
-        # estimate, about the point the scan pose aims at)
+        # estimate, about the point the scan pose aims at; a named viewpoint without an estimate
+        # is aimed at a nominal node there, see nominal_node)
         options = [(vp, 0.0) for vp in pcfg.viewpoints if vp != target.viewpoint] + [("swing", 20.0), ("swing", -20.0),
                                                                                        ("swing", 35.0), ("swing", -35.0)]
         skipped = []
@@ -410,10 +411,8 @@ class HarvestCycle:
         while pcfg.second_view and (not best.quality_ok or not confirmed) and options and len(views) < pcfg.max_views:
             vp, yaw = options.pop(0)
             centre = _node_anchor(best, view, pcfg.view_distance_m)
-            if vp != "swing" and best.points_B is None:
-                skipped.append(f"{vp} needs an estimate")
-                continue
-            q2 = self._second_view_joints(best.points_B, vp, view.X_B_C if vp == "swing" else None, centre, yaw)
+            around = best.points_B if best.points_B is not None else nominal_node(centre, best)
+            q2 = self._second_view_joints(around, vp, view.X_B_C if vp == "swing" else None, centre, yaw)
             if q2 is None:
                 skipped.append(f"{vp}{'' if vp != 'swing' else f' {yaw:+.0f} deg'} not reachable")
                 continue
@@ -745,6 +744,22 @@ def _node_anchor(best: View, first: View, distance_m: float) -> np.ndarray:
         ray = best.frame.intrinsics.deproject(np.asarray(best.chosen.keypoints_px[1], float)[None, :], 1.0)[0]
         return best.X_B_C.apply(ray / np.linalg.norm(ray) * distance_m)
     return first.X_B_C.apply([0.0, 0.0, distance_m])
+
+
+def nominal_node(centre_B, view: View) -> dict:
+    """A stand-in node [m, B] to aim a named viewpoint at when a view gave no 3D estimate: N
+    at ``centre_B``, a vertical stem, and a horizontal peduncle 50 mm long across that view
+    (toward the side where the detection put P, if there was one)."""
+    N = np.asarray(centre_B, float)
+    across = view.X_B_C.rotation[:, 0].copy()
+    across[2] = 0.0
+    if np.linalg.norm(across) < 1e-6:  # the camera looked straight down: any horizontal will do
+        across = np.array([1.0, 0.0, 0.0])
+    across /= np.linalg.norm(across)
+    if view.chosen is not None and view.chosen.keypoints_px[3][0] < view.chosen.keypoints_px[1][0]:
+        across = -across
+    up = np.array([0.0, 0.0, 0.03])
+    return {"N": N, "U": N + up, "D": N - up, "P": N + 0.05 * across}
 
 
 def _rank(view: View) -> tuple:
