@@ -266,3 +266,21 @@ def test_depth_gate_drops_another_row_s_node_and_keeps_one_without_depth():
     assert choose([near, behind], (320, 180), 0.5) is behind
     assert choose(kept[:1], (320, 180), 0.5) is near
     assert depth_gate([behind], frame, 1.0, 0.2)[0] is behind
+
+
+def test_nominal_node_stands_across_the_view_on_the_detection_s_side():
+    from core.transforms import Transform, look_at
+    from harvest.cycle import Candidate, View, nominal_node
+
+    X_B_C = look_at(np.array([0.0, -0.5, 0.2]), np.array([0.0, 0.0, 0.3]))
+    view = View("V2", np.zeros(6), Transform(), X_B_C)
+    centre = np.array([0.0, 0.0, 0.3])
+    right = nominal_node(centre, view)  # no detection: toward the image's +x
+    assert np.allclose(right["N"], centre) and np.allclose(right["U"] - right["D"], [0, 0, 0.06])
+    d = right["P"] - right["N"]
+    assert abs(d[2]) < 1e-12 and np.isclose(np.linalg.norm(d), 0.05)
+    assert d @ X_B_C.rotation[:, 0] > 0
+    kp = np.array([[300.0, 100], [300, 180], [300, 260], [220, 180]])  # P left of N in the image
+    view.chosen = Candidate(kp, np.array([200.0, 90, 120, 180]), 0.9, "detector")
+    left = nominal_node(centre, view)
+    assert np.allclose(left["P"] - left["N"], -d)
