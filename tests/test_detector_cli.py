@@ -1,0 +1,50 @@
+"""`harvest evaluate` and `harvest bench detector` on a small held-out synthetic set."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from harvest.cli import main
+
+
+@pytest.fixture(scope="module")
+def testset(tmp_path_factory):
+    from harvest.sim.scene import render_dataset
+
+    root = tmp_path_factory.mktemp("synth") / "test"
+    render_dataset(root, 3, seed=5003, progress=False)  # a seed never used in training
+    return root
+
+
+def test_evaluate_writes_the_report_with_every_selection(testset, tmp_path, capsys):
+    out = tmp_path / "report"
+    assert main(["evaluate", "models/detector_light.pt", "--data", str(testset), "--out", str(out), "--keep", "aimed",
+                 "--no-angles", "--no-progress"]) == 0
+    result = json.loads((out / "report.json").read_text())
+    assert result["meta"]["keep"] == "aimed"
+    sel = result["selections"]
+    assert [s["keep"] for s in sel.values()] == ["most_confident", "aimed", "all"]
+    assert [s["gt_mode"] for s in sel.values()] == ["target", "target", "all"]
+    # judged against the aimed-at node, one detection per image at most
+    n_targets = sum(1 for img in json.loads((testset / "annotations.json").read_text())["annotations"] if img["is_target"])
+    assert result["overall"]["n_nodes"] == n_targets == 3
+    md = (out / "report.md").read_text()
+    assert "kept and judged other ways" in md and "aimed (nearest the centre)" in md
+    for pic in ("pr_curves.png", "pdj_vs_f.png", "detections.png"):
+        assert (out / pic).stat().st_size > 1000
+
+
+@pytest.mark.slow
+def test_bench_detector_quick_judges_each_selection(testset, tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    assert main(["bench", "detector", "--quick", "--data", str(testset), "--json", str(out)]) == 0
+    figures = json.loads(out.read_text())
+    assert figures["figures"]["test_set"]["images"] == 3
+    passed = figures["criteria"]
+    assert {"AP@0.5 >= 0.95 (paper's mode (most confident))", "AP@0.5 >= 0.95 (aimed (nearest the centre))",
+            "light median <= 300 ms per 1280x720 image"} <= set(passed)
+    t = figures["figures"]["timing_ms"]
+    assert t["paper_over_light"] > 1.0  # ResNet50-FPN at 800 px is slower than the light model
+    assert "Selections" in capsys.readouterr().out
