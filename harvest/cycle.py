@@ -618,6 +618,12 @@ def perceive(view: View, keypoints, camera, pc, expect_B=None, timings: dict | N
         expect_px, expect_z = intr.project(expect_C), float(expect_C[2])
     else:
         expect_px, expect_z = np.array([intr.width / 2, intr.height / 2]), aim_depth_m
+    if expect_B is not None:
+        aim_B = np.asarray(expect_B, float)
+    elif aim_depth_m is not None:
+        aim_B = X_B_C.apply(np.array([0.0, 0.0, aim_depth_m]))
+    else:
+        aim_B = None
     if pc.max_depth_offset_m is not None and expect_z is not None:
         cands = depth_gate(cands, frame, expect_z, pc.max_depth_offset_m)
     view.chosen = choose(cands, expect_px, keypoints.min_score)
@@ -653,6 +659,11 @@ def perceive(view: View, keypoints, camera, pc, expect_B=None, timings: dict | N
     support = depth_support(view.pose)
     if support < pc.min_points:
         reasons.append(f"{support} points behind the weakest keypoint or line < {pc.min_points}")
+    if aim_B is not None and pc.max_aim_offset_mm is not None:
+        off_mm = float(np.linalg.norm(view.points_B["N"] - aim_B)) * 1e3
+        if off_mm > pc.max_aim_offset_mm:
+            reasons.append(f"N is {off_mm:.0f} mm from where the camera was aimed (> {pc.max_aim_offset_mm:.0f} mm): "
+                           "another node")
     reasons += plausibility(view.pose.points_C, X_B_C, pc)
     reasons += depth_consistency(view.pose, pc)
     kp = np.asarray(view.chosen.keypoints_px, float)

@@ -10,9 +10,9 @@ model:
   - - 128
   - - 256
   aspect_ratios:
-  - 0.5
   - 1.0
   - 2.0
+  - 4.0
   min_size: 360
   max_size: 640
   rpn_pre_nms_top_n_train: 600
@@ -20,7 +20,7 @@ model:
   rpn_post_nms_top_n_train: 300
   rpn_post_nms_top_n_test: 100
   rpn_batch_size_per_image: 128
-  box_batch_size_per_image: 64
+  box_batch_size_per_image: 128
   box_head_dim: 256
   keypoint_head_layers:
   - 128
@@ -28,7 +28,7 @@ model:
   - 128
   - 128
   box_score_thresh: 0.05
-  box_detections_per_img: 10
+  box_detections_per_img: 30
 augment:
   brightness:
   - 0.8
@@ -43,16 +43,16 @@ augment:
   hflip: 0.5
 train:
   batch_size: 4
-  iterations: 1500
+  iterations: 4600
   lr: 0.01
   momentum: 0.9
   weight_decay: 0.0001
   lr_steps:
-  - 1200
+  - 3800
   gamma: 0.1
   warmup_iterations: 100
   clip_grad_norm: 10.0
-  checkpoint_every: 25
+  checkpoint_every: 50
   log_every: 10
   seed: 0
   num_workers: 1
