@@ -128,10 +128,11 @@ class PerceptionSection(ConfigModel):
     confirm_angle_deg: float = Field(25.0, gt=0, le=90.0)
     view_distance_m: float = Field(0.5, ge=0.25, le=1.2)
     view_offset_deg: float = Field(45.0, ge=0.0, le=80.0)
-    max_aim_offset_mm: float | None = Field(120.0, gt=0.0)
+    max_aim_offset_mm: float | None = Field(300.0, gt=0.0)
     """an estimated N farther than this from where the camera was aimed (the scan's aim point,
-    or the node a second view looks at) is another node: not trusted, never cut; null: no
-    check. Applies where the depth gate does."""
+    or the node a second view looks at) is another row's node or no node at all: not trusted,
+    never cut (a neighbour on the same plant, ~200 mm away, may be cut); null: no check.
+    Applies where the depth gate does."""
     max_depth_offset_m: float | None = Field(0.2, gt=0.0)
     """a detection whose N the depth image puts this much nearer or farther than the node the
     camera is aimed at is another row's node (the paper's section 4.2: depth tells the

@@ -663,7 +663,7 @@ def perceive(view: View, keypoints, camera, pc, expect_B=None, timings: dict | N
         off_mm = float(np.linalg.norm(view.points_B["N"] - aim_B)) * 1e3
         if off_mm > pc.max_aim_offset_mm:
             reasons.append(f"N is {off_mm:.0f} mm from where the camera was aimed (> {pc.max_aim_offset_mm:.0f} mm): "
-                           "another node")
+                           "another row's node or no node")
     reasons += plausibility(view.pose.points_C, X_B_C, pc)
     reasons += depth_consistency(view.pose, pc)
     kp = np.asarray(view.chosen.keypoints_px, float)

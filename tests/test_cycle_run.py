@@ -287,13 +287,13 @@ def test_nominal_node_stands_across_the_view_on_the_detection_s_side():
 
 
 def test_an_estimate_away_from_the_aim_point_is_never_cut(sim_config, tmp_path):
-    """With the aim check tightened to 1 mm every estimate is 'another node': the cycle
+    """With the aim check tightened to 1 mm every estimate is 'another row's node': the cycle
     looks again, then refuses; it never approaches."""
     config, base = sim_config
     config = config.model_copy(update={"perception": config.perception.model_copy(update={"max_aim_offset_mm": 1.0})})
     cell = build_cell(config, base, log_path=tmp_path / "cycles.jsonl", keypoint_source="ground_truth", nodes=2)
     r = HarvestCycle(cell, None).run([cell.targets[HARVESTABLE]])[0]
-    assert r.outcome == Outcome.LOW_QUALITY and "another node" in r.message, r.message
+    assert r.outcome == Outcome.LOW_QUALITY and "another row's node" in r.message, r.message
     assert len(r.views) >= 2 and all(not v.quality_ok for v in r.views)
     states = [t["state"] for t in r.transitions]
     assert State.APPROACH.value not in states and State.CUT.value not in states
