@@ -613,19 +613,17 @@ def perceive(view: View, keypoints, camera, pc, expect_B=None, timings: dict | N
     t = time.perf_counter()
     view.candidates = cands = keypoints.find(frame, camera)
     intr = frame.intrinsics
-    if expect_B is not None:
-        expect_C = X_B_C.inverse().apply(np.asarray(expect_B, float))
-        expect_px, expect_z = intr.project(expect_C), float(expect_C[2])
-    else:
-        expect_px, expect_z = np.array([intr.width / 2, intr.height / 2]), aim_depth_m
+    # where the camera was aimed [m, B]: the expected node, else the scan's aim point
     if expect_B is not None:
         aim_B = np.asarray(expect_B, float)
     elif aim_depth_m is not None:
         aim_B = X_B_C.apply(np.array([0.0, 0.0, aim_depth_m]))
     else:
         aim_B = None
-    if pc.max_depth_offset_m is not None and expect_z is not None:
-        cands = depth_gate(cands, frame, expect_z, pc.max_depth_offset_m)
+    aim_C = X_B_C.inverse().apply(aim_B) if aim_B is not None else None
+    expect_px = intr.project(aim_C) if expect_B is not None else np.array([intr.width / 2, intr.height / 2])
+    if pc.max_depth_offset_m is not None and aim_C is not None:
+        cands = depth_gate(cands, frame, float(aim_C[2]), pc.max_depth_offset_m)
     view.chosen = choose(cands, expect_px, keypoints.min_score)
     timings["detect_ms"] += (time.perf_counter() - t) * 1e3
     if view.chosen is None:

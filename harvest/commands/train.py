@@ -48,7 +48,7 @@ def run(args) -> int:
     cfg = load_detector_config(args.config)
     if args.seed is not None:
         cfg = cfg.model_copy(update={"train": cfg.train.model_copy(update={"seed": args.seed})})
-    summary = train(cfg, args.data if len(args.data) > 1 else args.data[0], args.out, resume=not args.no_resume, iterations=args.iterations,
+    summary = train(cfg, args.data, args.out, resume=not args.no_resume, iterations=args.iterations,
                     device=args.device, progress=not args.no_progress,
                     weights_dtype=torch.float16 if args.half_weights else torch.float32)
     if int(os.environ.get("RANK", "0")) != 0:

@@ -58,9 +58,6 @@ class SceneConfig(ConfigModel):
     """In datasets (``render_dataset``), a node is annotated when its N is visible or at least
     this many of its four keypoints are, as a person labels what they can see; 0 annotates
     every node in view, hidden or not."""
-
-    def annotates(self, row: int) -> bool:
-        return self.annotate_rows is None or row in self.annotate_rows
     stem_diameter_mm: tuple[float, float] = (9.0, 14.0)
     peduncle_diameter_mm: tuple[float, float] = (6.0, 8.0)
     alpha_up_deg: tuple[float, float] = (40.0, 150.0)
@@ -73,6 +70,10 @@ class SceneConfig(ConfigModel):
     ud_fixed_mm: float = Field(30.0, gt=0)
     shadows: bool = True
     pipes: bool = True
+
+    def annotates(self, row: int) -> bool:
+        """Whether the nodes of ``row`` are annotated (``annotate_rows``)."""
+        return self.annotate_rows is None or row in self.annotate_rows
 
     def plant_params(self) -> PlantParams:
         return replace(

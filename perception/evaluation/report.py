@@ -420,8 +420,11 @@ def evaluate_detector(detector, dataset: Dataset, out: str | Path | None, *, kee
     result["selections"] = {}
     for name, mode, truth in (("paper's mode (most confident)", "most_confident", gt_mode),
                               ("aimed (nearest the centre)", "aimed", gt_mode), ("every detection", "all", "all")):
-        chosen = [keep_detections(p, mode, wh, thr) for p, wh in zip(preds_all, sizes)]
-        o = evaluate(dataset, chosen, angles=False, score_threshold=thr, gt_mode=truth)["overall"]
+        if (mode, truth) == (keep, gt_mode):
+            o = result["overall"]  # the selection evaluated above
+        else:
+            chosen = [keep_detections(p, mode, wh, thr) for p, wh in zip(preds_all, sizes)]
+            o = evaluate(dataset, chosen, angles=False, score_threshold=thr, gt_mode=truth)["overall"]
         result["selections"][name] = {"keep": mode, "gt_mode": truth,
                                       **{k: o[k] for k in ("detection", "pdj", "coco", "false_positives")}}
     result["meta"] = {"detector": detector.config.name, "weights": detector.source, "dataset": str(dataset.root),
