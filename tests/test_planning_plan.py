@@ -71,30 +71,39 @@ def test_every_sample_within_limits(robot, seed, speed):
     assert plan.report.min_clearance_m >= planner.checker.min_clearance
 
 
+def _same_plans(fast, plain, robot, seed: int, nodes: int, failure) -> list:
+    """Plan random nodes with both planners and assert they agree: the same cut rotation,
+    through speed and joint samples, or the same ``failure(exc)``. Returns the (fast, plain)
+    pairs of plans."""
+    rng = np.random.default_rng(seed)
+    q0, q1 = scan_configuration(robot), drop_configuration(robot)
+    plans = []
+    for _ in range(nodes):
+        node = synthetic_node(rng, robot)
+        outcomes = []
+        for planner in (fast, plain):
+            try:
+                outcomes.append(planner.plan(node, q0, q1))
+            except PlanningError as exc:
+                outcomes.append(failure(exc))
+        a, b = outcomes
+        if isinstance(a, (str, tuple)) or isinstance(b, (str, tuple)):
+            assert a == b
+            continue
+        assert (a.cut_pose.rotation_deg, a.through_speed_m_s) == (b.cut_pose.rotation_deg, b.through_speed_m_s)
+        np.testing.assert_array_equal(a.q, b.q)
+        plans.append((a, b))
+    return plans
+
+
 def test_approach_probes_change_no_decision(robot):
     """The cheap rejection (probing approach and drop moves before their complete check) gives the same plans
     and the same failures as the complete checks alone, over random nodes (these include nodes
     where approaches collide and later cut poses or the stopping approach are used)."""
     fast, plain = Planner(robot), Planner(robot)
     plain.probe_joint_moves = False
-    rng = np.random.default_rng(0)
-    q0, q1 = scan_configuration(robot), drop_configuration(robot)
-    retried = 0
-    for _ in range(120):
-        node = synthetic_node(rng, robot)
-        outcomes = []
-        for planner in (fast, plain):
-            try:
-                plan = planner.plan(node, q0, q1)
-                outcomes.append((plan.cut_pose.rotation_deg, plan.through_speed_m_s, plan.q))
-                retried += planner is plain and (plan.timings_ms["candidates"] > 1 or plan.through_speed_m_s == 0)
-            except PlanningError as exc:
-                outcomes.append(type(exc).__name__)
-        if isinstance(outcomes[0], str) or isinstance(outcomes[1], str):
-            assert outcomes[0] == outcomes[1]
-        else:
-            assert outcomes[0][:2] == outcomes[1][:2]
-            np.testing.assert_array_equal(outcomes[0][2], outcomes[1][2])
+    plans = _same_plans(fast, plain, robot, seed=0, nodes=120, failure=lambda exc: type(exc).__name__)
+    retried = sum(p.timings_ms["candidates"] > 1 or p.through_speed_m_s == 0 for _, p in plans)
     assert retried >= 3  # the fallbacks the probes shortcut were exercised
 
 
@@ -103,25 +112,9 @@ def test_configuration_motion_bound_changes_no_plan(robot):
     and the same failures as the constant bound: both are complete, so the checks decide alike."""
     fast, plain = Planner(robot), Planner(robot)
     plain.checker.configuration_bound = False
-    rng = np.random.default_rng(11)
-    q0, q1 = scan_configuration(robot), drop_configuration(robot)
-    queries = {id(fast): 0, id(plain): 0}
-    for _ in range(100):
-        node = synthetic_node(rng, robot)
-        outcomes = []
-        for planner in (fast, plain):
-            try:
-                plan = planner.plan(node, q0, q1)
-                outcomes.append((plan.cut_pose.rotation_deg, plan.through_speed_m_s, plan.q))
-                queries[id(planner)] += plan.report.collision_checks
-            except PlanningError as exc:
-                outcomes.append((type(exc).__name__, str(exc).split(":")[0]))
-        if isinstance(outcomes[0][0], str) or isinstance(outcomes[1][0], str):
-            assert outcomes[0] == outcomes[1]
-        else:
-            assert outcomes[0][:2] == outcomes[1][:2]
-            np.testing.assert_array_equal(outcomes[0][2], outcomes[1][2])
-    assert queries[id(fast)] < 0.85 * queries[id(plain)]
+    plans = _same_plans(fast, plain, robot, seed=11, nodes=100,
+                        failure=lambda exc: (type(exc).__name__, str(exc).split(":")[0]))
+    assert sum(f.report.collision_checks for f, _ in plans) < 0.85 * sum(p.report.collision_checks for _, p in plans)
 
 
 def test_bad_inputs_give_reasons_not_poses(planner, robot):
