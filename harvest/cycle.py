@@ -43,6 +43,7 @@ import numpy as np
 from core.errors import ArmError, HarvestError, InputError, NoDepthError, PerceptionError, PlanningError
 from core.transforms import Transform
 from perception import KEYPOINT_NAMES
+from perception.detector.detection import depth_at_px
 
 
 class State(enum.StrEnum):
@@ -121,6 +122,7 @@ class DetectorKeypoints:
     def __init__(self, detector, min_score: float = 0.5):
         self.detector = detector
         self.min_score = min_score
+        self.depth_range_m = detector.config.inference.depth_range_m
 
     def find(self, frame, camera) -> list[Candidate]:
         dets = self.detector.detect(frame.color, keep="all", score_threshold=0.05)
@@ -162,18 +164,14 @@ def choose(candidates: list[Candidate], expect_px, min_score: float) -> Candidat
     return min(good, key=lambda c: (float(np.linalg.norm(c.keypoints_px[1] - expect)) - 200.0 * c.score))
 
 
-def depth_gate(candidates: list[Candidate], frame, expect_z_m: float, max_offset_m: float) -> list[Candidate]:
-    """The candidates whose N has depth within ``max_offset_m`` of ``expect_z_m`` (the median
-    of the valid depth in a 7x7 window at N); one without depth there stays (the 3D stage
-    will say why it cannot lift it)."""
-    depth = frame.depth_m
-    h, w = depth.shape[:2]
+def depth_gate(candidates: list[Candidate], frame, near_m: float, far_m: float) -> list[Candidate]:
+    """The candidates whose N has depth (:func:`~perception.detector.detection.depth_at_px`)
+    within [``near_m``, ``far_m``]; one without depth there stays (the 3D stage will say why
+    it cannot lift it)."""
     keep = []
     for c in candidates:
-        u, v = np.round(np.asarray(c.keypoints_px[1], float)).astype(int)
-        win = depth[max(v - 3, 0):min(v + 4, h), max(u - 3, 0):min(u + 4, w)]
-        valid = win[np.isfinite(win) & (win > 0)]
-        if valid.size == 0 or abs(float(np.median(valid)) - expect_z_m) <= max_offset_m:
+        z = depth_at_px(frame.depth_m, c.keypoints_px[1])
+        if not np.isfinite(z) or near_m <= z <= far_m:
             keep.append(c)
     return keep
 
@@ -603,7 +601,8 @@ def perceive(view: View, keypoints, camera, pc, expect_B=None, timings: dict | N
     X_B_C set); fills ``candidates``, ``chosen``, ``pose``, ``points_B``, ``quality_ok``.
     ``expect_B``: where the node should be (second view), else the image centre is preferred.
     Candidates whose depth at N is more than ``pc.max_depth_offset_m`` off the expected node's
-    (``expect_B``'s, else ``aim_depth_m`` when given) are not chosen: another row's nodes."""
+    (``expect_B``'s, else ``aim_depth_m`` when given) are not chosen: another row's nodes;
+    with neither, those outside the detector's ``inference.depth_range_m`` are not."""
     from perception.pose3d import estimate_node_pose
 
     timings = timings if timings is not None else {"detect_ms": 0.0, "pose3d_ms": 0.0}
@@ -623,7 +622,9 @@ def perceive(view: View, keypoints, camera, pc, expect_B=None, timings: dict | N
     aim_C = X_B_C.inverse().apply(aim_B) if aim_B is not None else None
     expect_px = intr.project(aim_C) if expect_B is not None else np.array([intr.width / 2, intr.height / 2])
     if pc.max_depth_offset_m is not None and aim_C is not None:
-        cands = depth_gate(cands, frame, float(aim_C[2]), pc.max_depth_offset_m)
+        cands = depth_gate(cands, frame, float(aim_C[2]) - pc.max_depth_offset_m, float(aim_C[2]) + pc.max_depth_offset_m)
+    elif getattr(keypoints, "depth_range_m", None) is not None:  # aimed nowhere known: the detector's range
+        cands = depth_gate(cands, frame, *keypoints.depth_range_m)
     view.chosen = choose(cands, expect_px, keypoints.min_score)
     timings["detect_ms"] += (time.perf_counter() - t) * 1e3
     if view.chosen is None:

@@ -260,12 +260,12 @@ def test_depth_gate_drops_another_row_s_node_and_keeps_one_without_depth():
         return Candidate(kp, np.array([u - 10, 130, 50, 100.0]), score, "detector")
 
     near, behind, blind = cand(300, 0.6), cand(330, 0.99), cand(620, 0.7)
-    kept = depth_gate([near, behind, blind], frame, 0.5, 0.2)
+    kept = depth_gate([near, behind, blind], frame, 0.3, 0.7)
     assert [id(c) for c in kept] == [id(near), id(blind)]
     # without the gate the confident node of the row behind, nearer the centre, would be chosen
     assert choose([near, behind], (320, 180), 0.5) is behind
     assert choose(kept[:1], (320, 180), 0.5) is near
-    assert depth_gate([behind], frame, 1.0, 0.2)[0] is behind
+    assert depth_gate([behind], frame, 0.8, 1.2)[0] is behind
 
 
 def test_nominal_node_stands_across_the_view_on_the_detection_s_side():

@@ -25,8 +25,10 @@ def test_evaluate_writes_the_report_with_every_selection(testset, tmp_path, caps
     result = json.loads((out / "report.json").read_text())
     assert result["meta"]["keep"] == "aimed"
     sel = result["selections"]
-    assert [s["keep"] for s in sel.values()] == ["most_confident", "aimed", "all"]
-    assert [s["gt_mode"] for s in sel.values()] == ["target", "target", "all"]
+    assert result["meta"]["depth_range_m"] == [0.3, 0.9]  # the configuration's, on a dataset with depth
+    assert [(s["keep"], s["depth_range"]) for s in sel.values()] == [
+        ("most_confident", False), ("aimed", False), ("most_confident", True), ("aimed", True), ("all", False)]
+    assert [s["gt_mode"] for s in sel.values()] == ["target"] * 4 + ["all"]
     # judged against the aimed-at node, one detection per image at most
     n_targets = sum(1 for img in json.loads((testset / "annotations.json").read_text())["annotations"] if img["is_target"])
     assert result["overall"]["n_nodes"] == n_targets == 3
@@ -34,6 +36,18 @@ def test_evaluate_writes_the_report_with_every_selection(testset, tmp_path, caps
     assert "kept and judged other ways" in md and "aimed (nearest the centre)" in md
     for pic in ("pr_curves.png", "pdj_vs_f.png", "detections.png"):
         assert (out / pic).stat().st_size > 1000
+    assert "0.3-0.9 m from the camera" in md
+
+
+def test_evaluate_colour_only_and_a_bad_depth_range(testset, tmp_path, capsys):
+    out = tmp_path / "report"
+    assert main(["evaluate", "models/detector_light.pt", "--data", str(testset), "--out", str(out), "--colour-only",
+                 "--no-angles", "--no-progress"]) == 0
+    result = json.loads((out / "report.json").read_text())
+    assert result["meta"]["depth_range_m"] is None and len(result["selections"]) == 3
+    assert main(["evaluate", "models/detector_light.pt", "--data", str(testset), "--out", str(out),
+                 "--depth-range", "0.9", "0.3", "--no-progress"]) != 0
+    assert "--depth-range needs 0 <= NEAR < FAR" in capsys.readouterr().err
 
 
 @pytest.mark.slow

@@ -67,3 +67,52 @@ def test_keep_modes_choose_the_paper_s_or_the_aimed_at_detection():
     assert keep_detections(dets, "all", wh, 0.5) == dets and keep_detections([], "aimed", wh, 0.5) == []
     with pytest.raises(InputError, match="keep mode"):
         keep_detections(dets, "best", wh, 0.5)
+
+
+def test_depth_range_drops_the_rows_behind_before_keep_chooses():
+    from perception.detector.detection import Detection, depth_at_px, keep_detections, within_depth
+
+    def det(x, y, score):
+        kp = np.array([[x, y - 40, 1], [x, y, 1], [x, y + 40, 1], [x + 30, y, 1]], float)
+        return Detection(np.array([x - 10, y - 50, x + 40, y + 50]), score, kp)
+
+    depth = np.full((720, 1280), 0.65, np.float32)
+    depth[:, 600:700] = 1.25  # a node of the row behind, seen between two plants of the harvest row
+    depth[:, 1200:] = 0.0  # no depth at the far right
+    depth[100:103, 300:303] = np.nan  # a few invalid pixels: the window's median ignores them
+    behind, front, blind = det(640, 360, 0.98), det(300, 100, 0.8), det(1240, 300, 0.6)
+    assert depth_at_px(depth, (640, 360)) == pytest.approx(1.25)
+    assert depth_at_px(depth, (300, 100)) == pytest.approx(0.65)
+    assert np.isnan(depth_at_px(depth, (1240, 300))) and np.isnan(depth_at_px(depth, (5000, 5000)))
+    kept = within_depth([behind, front, blind], depth, (0.3, 0.9))
+    assert kept == [front, blind]  # order kept; one without depth stays for the 3D stage to judge
+    assert keep_detections([behind, front, blind], "aimed", (1280, 720), 0.5) == [behind]
+    assert keep_detections(kept, "aimed", (1280, 720), 0.5) == [front]
+    assert within_depth([behind], depth, (1.0, 1.5)) == [behind]
+
+
+def test_detect_applies_the_configured_depth_range_only_with_a_depth_image(frame):
+    det = Detector.load(SHIPPED)
+    assert det.config.inference.depth_range_m == (0.3, 0.9)
+    img, depth = frame.load_color(), frame.load_frame().depth_m
+    every = [d.score for d in det.detect(img, keep="all")]
+    assert every, "the shipped model finds nothing in a synthetic frame"
+
+    def scores(**kw):
+        return [d.score for d in det.detect(img, keep="all", **kw)]
+
+    assert scores(depth_m=np.full_like(depth, 2.0)) == []  # everything is behind
+    assert scores(depth_m=np.full_like(depth, 0.6)) == every
+    assert scores(depth_m=np.full_like(depth, 2.0), depth_range_m=(1.5, 2.5)) == every
+    assert len(scores(depth_m=depth)) <= len(every)
+
+
+def test_a_bad_depth_range_in_the_config_is_refused(tmp_path):
+    from core.errors import ConfigError
+    from perception.detector.config import load_detector_config
+
+    text = (Path(__file__).resolve().parents[1] / "configs" / "detector" / "light.yaml").read_text()
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(text.replace("depth_range_m: [0.3, 0.9]", "depth_range_m: [0.9, 0.3]"))
+    with pytest.raises(ConfigError, match=r"depth_range_m must be \[near, far\]"):
+        load_detector_config(bad)

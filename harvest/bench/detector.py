@@ -5,7 +5,9 @@ Renders (or reuses, with --data) a synthetic test set from seeds never used in t
 --quick: 30 images, else 100), runs the shipped light model and reports section 2.3's
 figures, for three selections: the paper's mode (most confident detection) and ``aimed``
 (the confident detection nearest the image centre) against the aimed-at node, and every
-detection against every labelled node: AP (all-point and COCO) and F1 at IoU 0.5 / 0.75 / 0.5:0.95, PDJ
+detection against every labelled node; on a depth range (the configuration's
+``inference.depth_range_m``, or --depth-range) also the first two among the detections
+whose N lies in it (the paper's section 4.2). Figures: AP (all-point and COCO) and F1 at IoU 0.5 / 0.75 / 0.5:0.95, PDJ
 at f = 0.05 / 0.1 / 0.2 per keypoint, OKS AP, angle MAE / MRE (alpha-anno, alpha-kp,
 alpha-4kp) and leaf-node false positives on frames aimed at leaf nodes.
 
@@ -22,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from harvest.bench.common import BenchResult, Table, Timer
+from harvest.commands.evaluate import add_depth_arguments, depth_range
 
 HELP = "detector accuracy on held-out synthetic scenes and light vs paper inference time"
 DEFAULT_WEIGHTS = Path(__file__).resolve().parents[2] / "models" / "detector_light.pt"
@@ -40,6 +43,7 @@ def add_arguments(p) -> None:
                    help="selection for the angle figures and the detailed tables (default aimed: the confident "
                         "detection nearest the image centre, as the harvest cycle chooses); the table of "
                         "selections shows the paper's mode beside it")
+    add_depth_arguments(p)
 
 
 def _test_set(args, n: int):
@@ -83,7 +87,10 @@ def run(args) -> BenchResult:
     t0 = time.perf_counter()
     ds = _test_set(args, n)
     light = Detector.load(args.weights, args.config, device="cpu")
-    result, _ = evaluate_detector(light, ds, args.report, keep=args.keep, progress=False)
+    result, _ = evaluate_detector(light, ds, args.report, keep=args.keep, progress=False,
+                                  depth_range_m=depth_range(args))
+    rng = result["meta"]["depth_range_m"]
+    sel = f"{args.keep}" + (f", N {rng[0]}-{rng[1]} m away" if rng else ", colour only")
     o = result["overall"]
     det, pdj, ang = o["detection"], o["pdj"], o.get("angles", {})
 
@@ -105,7 +112,7 @@ def run(args) -> BenchResult:
               *[p02["per_keypoint"][k] for k in "UNDP"],
               f"{a['false_positives']['n_with_detection']}/{a['false_positives']['n_frames']}")
     tables.append(t)
-    t = Table(f"Node detection (keep: {args.keep}; the aimed-at node of each frame)",
+    t = Table(f"Node detection (keep: {sel}; the aimed-at node of each frame)",
               ["IoU", "AP all-point", "AP COCO 101", "F1", "precision", "recall"])
     for k in ("0.5", "0.75", "0.5:0.95"):
         t.add(k, det[k]["ap_all_point"], det[k]["ap_coco101"], det[k]["f1"], det[k]["precision"], det[k]["recall"])
@@ -142,7 +149,7 @@ def run(args) -> BenchResult:
         passed[f"mean PDJ@0.2 >= 94 %, every keypoint >= 90 % ({name})"] = (
             q["mean"] >= 94.0 and all(q["per_keypoint"][k] >= 90.0 for k in "UNDP"))
     passed.update({
-        f"alpha-kp MAE <= 1.5 x alpha-anno MAE (keep: {args.keep})": mae_ok,
+        f"alpha-kp MAE <= 1.5 x alpha-anno MAE (keep: {sel})": mae_ok,
         "leaf-node detections in <= 2 % of distractor frames": fp["n_frames"] > 0 and fp["rate"] <= 0.02,
         "light median <= 300 ms per 1280x720 image": t_light["median_ms"] <= 300.0,
     })

@@ -18,6 +18,30 @@ config.yaml / <name>.yaml beside it).
 """
 
 
+def add_depth_arguments(p) -> None:
+    """--depth-range NEAR FAR / --colour-only (shared with ``harvest bench detector``)."""
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--depth-range", type=float, nargs=2, metavar=("NEAR", "FAR"), default=None,
+                   help="on a dataset with depth, drop detections whose N lies outside NEAR-FAR metres from the "
+                        "camera before choosing (the paper's section 4.2; default: the config's "
+                        "inference.depth_range_m). The report shows the colour-only selections beside it")
+    g.add_argument("--colour-only", action="store_true", help="ignore depth when choosing (the paper's setting)")
+
+
+def depth_range(args):
+    """The ``depth_range_m`` argument of ``evaluate_detector`` that --depth-range / --colour-only ask for."""
+    if args.colour_only:
+        return None
+    if args.depth_range is None:
+        return "config"
+    near, far = args.depth_range
+    if not 0 <= near < far:
+        from core.errors import InputError
+
+        raise InputError(f"--depth-range needs 0 <= NEAR < FAR metres, got {near} {far}")
+    return (near, far)
+
+
 def register(sub) -> None:
     p = sub.add_parser("evaluate", help="evaluate the detector on a labelled dataset (paper's metrics)",
                        description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -32,6 +56,7 @@ def register(sub) -> None:
                    help="truth: the node each frame is aimed at (synthetic sets mark it; default) or every node")
     p.add_argument("--score-threshold", type=float, default=None,
                    help="operating threshold for F1 and false positives (default: the config's)")
+    add_depth_arguments(p)
     p.add_argument("--pose-method", choices=("paper", "improved"), default="paper", help="3D stage for the angles")
     p.add_argument("--no-angles", action="store_true", help="skip the 3D stage (no depth needed)")
     p.add_argument("--limit", type=int, default=None, metavar="N", help="first N images only")
@@ -50,7 +75,8 @@ def run(args) -> int:
         ds = Dataset(ds.root, ds.samples[: args.limit], ds.info)
     result, md = evaluate_detector(det, ds, args.out, keep=args.keep, gt_mode=args.gt,
                                    score_threshold=args.score_threshold, pose_method=args.pose_method,
-                                   angles=not args.no_angles, progress=not args.no_progress)
+                                   angles=not args.no_angles, progress=not args.no_progress,
+                                   depth_range_m=depth_range(args))
     print(md.read_text())
     print(f"wrote {md.parent}/report.json, report.md and pictures")
     return 0

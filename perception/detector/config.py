@@ -101,6 +101,19 @@ class InferenceConfig(ConfigModel):
     confident detection nearest the image centre; ``all`` (see
     :func:`perception.detector.detection.keep_detections`)."""
     score_threshold: float = Field(0.5, ge=0, le=1)
+    depth_range_m: tuple[float, float] | None = None
+    """(near, far) [m]: where a depth image comes with the colour image, detections whose
+    N lies outside are dropped before ``keep`` chooses (the paper's section 4.2: depth to
+    ignore the nodes in the background); ``null``: colour only, as in the paper."""
+
+    @model_validator(mode="after")
+    def _depth_range(self):
+        if self.depth_range_m is not None:
+            near, far = self.depth_range_m
+            if not 0 <= near < far:
+                raise ValueError(f"inference.depth_range_m must be [near, far] metres with 0 <= near < far, "
+                                 f"got {list(self.depth_range_m)}")
+        return self
 
 
 class DetectorConfig(ConfigModel):

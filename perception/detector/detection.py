@@ -83,3 +83,27 @@ def keep_detections(dets: list[Detection], keep: str, image_wh: tuple[int, int],
     if not good:
         return dets[:1]
     return [min(good, key=lambda d: float(np.linalg.norm(d.keypoints_px[1] - centre)))]
+
+
+def depth_at_px(depth_m: np.ndarray, px, half: int = 3) -> float:
+    """Median of the valid depth [m] in the (2*half+1)^2 window at pixel ``px`` = (u, v);
+    NaN when the window has no valid depth (or lies outside the image)."""
+    h, w = depth_m.shape[:2]
+    u, v = np.round(np.asarray(px, float)).astype(int)
+    win = depth_m[max(v - half, 0):max(min(v + half + 1, h), 0), max(u - half, 0):max(min(u + half + 1, w), 0)]
+    valid = win[np.isfinite(win) & (win > 0)]
+    return float(np.median(valid)) if valid.size else float("nan")
+
+
+def within_depth(dets: list[Detection], depth_m: np.ndarray, depth_range_m: tuple[float, float]) -> list[Detection]:
+    """The detections whose N lies within ``depth_range_m`` = (near, far) of the camera
+    (:func:`depth_at_px`), in their order: the paper's section 4.2, depth to ignore the
+    nodes of the rows behind. A detection with no depth at N stays (the 3D stage will say
+    why it cannot lift it)."""
+    near, far = depth_range_m
+    keep = []
+    for d in dets:
+        z = depth_at_px(depth_m, d.keypoints_px[1])
+        if not np.isfinite(z) or near <= z <= far:
+            keep.append(d)
+    return keep

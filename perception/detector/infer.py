@@ -15,7 +15,7 @@ import torch
 
 from core.errors import InputError
 from perception.detector.config import DetectorConfig, load_detector_config
-from perception.detector.detection import Detection, keep_detections
+from perception.detector.detection import Detection, keep_detections, within_depth
 from perception.detector.model import WeightsError, build_model, load_weights
 from perception.detector.train import CONFIG, WEIGHTS
 
@@ -83,8 +83,16 @@ class Detector:
 
     @torch.inference_mode()
     def detect_batch(self, images: list[np.ndarray], keep: str | None = None,
-                     score_threshold: float | None = None) -> list[list[Detection]]:
+                     score_threshold: float | None = None, depths: list[np.ndarray] | None = None,
+                     depth_range_m: tuple[float, float] | None = None) -> list[list[Detection]]:
+        """Detections per image, most confident first, chosen by ``keep``. With ``depths``
+        (metres, aligned to each image) and a depth range (``depth_range_m``, else the
+        configuration's ``inference.depth_range_m``), detections whose N lies outside it are
+        dropped first."""
         keep = keep or self.config.inference.keep
+        depth_range_m = depth_range_m or self.config.inference.depth_range_m
+        if depths is not None and len(depths) != len(images):
+            raise InputError(f"{len(depths)} depth images for {len(images)} colour images")
         thr = self.config.inference.score_threshold if score_threshold is None else score_threshold
         prepared = [self._tensor(im) for im in images]
         outputs = self.model([t for t, _ in prepared])
@@ -101,9 +109,13 @@ class Detector:
             dets = [Detection(boxes[i], float(scores[i]), np.concatenate([kps[i, :, :2], kscores[i, :, None]], axis=1))
                     for i in order]
             h, w = images[len(result)].shape[:2]
+            if depths is not None and depth_range_m is not None:
+                dets = within_depth(dets, depths[len(result)], depth_range_m)
             result.append(keep_detections(dets, keep, (w, h), self.config.inference.score_threshold))
         return result
 
-    def detect(self, image: np.ndarray, keep: str | None = None, score_threshold: float | None = None) -> list[Detection]:
-        """Detections in one (H, W, 3) uint8 RGB image, most confident first."""
-        return self.detect_batch([image], keep, score_threshold)[0]
+    def detect(self, image: np.ndarray, keep: str | None = None, score_threshold: float | None = None,
+               depth_m: np.ndarray | None = None, depth_range_m: tuple[float, float] | None = None) -> list[Detection]:
+        """Detections in one (H, W, 3) uint8 RGB image (see :meth:`detect_batch`)."""
+        return self.detect_batch([image], keep, score_threshold, None if depth_m is None else [depth_m],
+                                 depth_range_m)[0]

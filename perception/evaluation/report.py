@@ -24,7 +24,7 @@ import numpy as np
 from core.serialize import to_jsonable
 from perception import KEYPOINT_NAMES
 from perception.dataset import Dataset, Sample
-from perception.detector.detection import Detection, keep_detections
+from perception.detector.detection import Detection, keep_detections, within_depth
 from perception.evaluation import metrics as M
 
 VIEWPOINTS: tuple[str, ...] = ("V1", "V2", "V3", "V4", "V5")
@@ -244,8 +244,14 @@ def markdown(result: dict, title: str = "Detector evaluation") -> str:
         for k, v in result["meta"].items():
             L.append(f"- {k}: {v}")
         L.append("")
-    L += [f"{o['n_images']} images, {o['n_nodes']} annotated nodes. Paper's mode unless stated: one detection per "
-          f"image; PDJ over ground-truth nodes (a missed node counts as all keypoints missed). Ground truth: "
+    meta = result.get("meta", {})
+    kept = {"most_confident": "the paper's mode, the most confident detection", "aimed":
+            "the confident detection nearest the image centre", "all": "every detection"}.get(meta.get("keep"), "")
+    if meta.get("depth_range_m"):
+        near, far = meta["depth_range_m"]
+        kept += f", among those whose N lies {near}-{far} m from the camera (the paper's section 4.2)"
+    L += [f"{o['n_images']} images, {o['n_nodes']} annotated nodes. Kept per image unless stated: {kept}; "
+          f"PDJ over ground-truth nodes (a missed node counts as all keypoints missed). Ground truth: "
           f"{'the node each frame is aimed at (other annotated nodes ignored)' if result.get('gt_mode') == 'target' else 'every annotated node'}.", ""]
     L += ["## Node detection (paper tables 2 and 3)", "",
           "| view | images | AP@0.5 | AP@0.75 | AP@0.5:0.95 | F1@0.5 | F1@0.75 | F1@0.5:0.95 | COCO AP@0.5 (101-pt) |",
@@ -268,7 +274,8 @@ def markdown(result: dict, title: str = "Detector evaluation") -> str:
     if result.get("selections"):
         L += ["## The same detections, kept and judged other ways", "",
               "Paper's mode: the most confident detection against the aimed-at node. Aimed: the confident "
-              "detection nearest the image centre against the aimed-at node. Every detection: all kept, against "
+              "detection nearest the image centre against the aimed-at node. Depth range: the same, among the "
+              "detections whose N lies in the depth range (section 4.2). Every detection: all kept, against "
               "every annotated node (the detector's own accuracy on everything it should find).", "",
               "| kept | truth | AP@0.5 | AP@0.75 | AP@0.5:0.95 | F1@0.5 | PDJ@0.2 mean | U | N | D | P | OKS AP | leaf FP frames |",
               "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -407,28 +414,45 @@ def write_report(result: dict, out: str | Path, dataset: Dataset | None = None, 
 
 def evaluate_detector(detector, dataset: Dataset, out: str | Path | None, *, keep: str | None = None,
                       gt_mode: str = "target", score_threshold: float | None = None, pose_method: str = "paper",
-                      angles: bool = True, progress: bool = True, title: str | None = None) -> tuple[dict, Path | None]:
+                      angles: bool = True, progress: bool = True, title: str | None = None,
+                      depth_range_m: tuple[float, float] | None | str = "config") -> tuple[dict, Path | None]:
     """Detect on every image (low-score detections kept for the PR curves), evaluate and,
-    when ``out`` is given, write the report. Returns (result, report.md path or None)."""
+    when ``out`` is given, write the report. Returns (result, report.md path or None).
+
+    ``depth_range_m`` (default: the configuration's ``inference.depth_range_m``; None: colour
+    only): on a dataset with depth, detections whose N lies outside it are dropped before
+    ``keep`` chooses (the paper's section 4.2); the report shows both."""
     thr = detector.config.inference.score_threshold if score_threshold is None else score_threshold
     keep = keep or detector.config.inference.keep
+    if isinstance(depth_range_m, str):
+        depth_range_m = detector.config.inference.depth_range_m
+    if depth_range_m is not None and not all(s.has_depth for s in dataset.samples):
+        depth_range_m = None  # a colour-only dataset: the paper's setting
     preds_all, times = run_detector(detector, dataset, score_threshold=0.05, progress=progress, keep="all")
     sizes = [(s.width, s.height) for s in dataset.samples]
-    preds = [keep_detections(p, keep, wh, thr) for p, wh in zip(preds_all, sizes)]
+    near = None
+    if depth_range_m is not None:
+        near = [within_depth(p, s.load_frame().depth_m, depth_range_m) for p, s in zip(preds_all, dataset.samples)]
+    preds = [keep_detections(p, keep, wh, thr) for p, wh in zip(near or preds_all, sizes)]
     result = evaluate(dataset, preds, angles=angles and all(s.has_depth for s in dataset.samples),
                       pose_method=pose_method, score_threshold=thr, gt_mode=gt_mode, progress=progress)
+    ways = [("paper's mode (most confident)", "most_confident", gt_mode, False),
+            ("aimed (nearest the centre)", "aimed", gt_mode, False), ("every detection", "all", "all", False)]
+    if near is not None:
+        ways[2:2] = [("paper's mode, depth range", "most_confident", gt_mode, True),
+                     ("aimed, depth range", "aimed", gt_mode, True)]
     result["selections"] = {}
-    for name, mode, truth in (("paper's mode (most confident)", "most_confident", gt_mode),
-                              ("aimed (nearest the centre)", "aimed", gt_mode), ("every detection", "all", "all")):
-        if (mode, truth) == (keep, gt_mode):
+    for name, mode, truth, by_depth in ways:
+        if (mode, truth, by_depth) == (keep, gt_mode, near is not None):
             o = result["overall"]  # the selection evaluated above
         else:
-            chosen = [keep_detections(p, mode, wh, thr) for p, wh in zip(preds_all, sizes)]
+            chosen = [keep_detections(p, mode, wh, thr) for p, wh in zip(near if by_depth else preds_all, sizes)]
             o = evaluate(dataset, chosen, angles=False, score_threshold=thr, gt_mode=truth)["overall"]
-        result["selections"][name] = {"keep": mode, "gt_mode": truth,
+        result["selections"][name] = {"keep": mode, "gt_mode": truth, "depth_range": by_depth,
                                       **{k: o[k] for k in ("detection", "pdj", "coco", "false_positives")}}
     result["meta"] = {"detector": detector.config.name, "weights": detector.source, "dataset": str(dataset.root),
-                      "keep": keep, "median_inference_ms": float(np.median(times) * 1e3) if times else None}
+                      "keep": keep, "depth_range_m": None if depth_range_m is None else list(depth_range_m),
+                      "median_inference_ms": float(np.median(times) * 1e3) if times else None}
     if out is None:
         return result, None
     md = write_report(result, out, dataset, preds, title or f"Detector evaluation: {detector.config.name}")
