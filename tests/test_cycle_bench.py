@@ -47,3 +47,5 @@ def test_quick_run_reports_the_figures_and_criteria():
     assert gt["nodes"] == 3 and 0 <= gt["reachable"] <= 3 and gt["harvested"] >= 1
     assert gt["plan_plus_3d_ms_median"] > 0 and gt["motion_s_median"] > 1.0
     assert len(result.passed) == 3 and any("no detector weights" in n for n in result.notes)
+    rows = result.figures["per_node"]["ground_truth"]
+    assert all(r["message"] for r in rows)  # every outcome says why, harvested or not

@@ -106,7 +106,7 @@ def _run_row(config, base, source: str, weights, nodes: int, log_dir: Path):
             row = {"node_id": t.node_id, "reachable": reach.get(r.index, False), "outcome": r.outcome.value,
                    "perception_ms": r.timings["perception_ms"], "pose3d_ms": r.timings["pose3d_ms"],
                    "plan_ms": r.timings["plan_ms"], "motion_s": r.timings["motion_s"],
-                   "views": len(r.views)}
+                   "views": len(r.views), "message": r.message}
             if r.plan is not None:
                 # against the true node nearest to the one that was planned for (the detector
                 # may pick a neighbour of the node the scan aimed at: that one is then cut)
@@ -120,6 +120,11 @@ def _run_row(config, base, source: str, weights, nodes: int, log_dir: Path):
         return rows
     finally:
         cell.close()
+
+
+def _short(text: str, n: int = 90) -> str:
+    text = " ".join(str(text).split())
+    return text if len(text) <= n else text[: n - 3] + "..."
 
 
 def _figures(rows: list[dict]) -> dict:
@@ -180,10 +185,11 @@ def run(args) -> BenchResult:
                   g["perception_ms_median"], g["pose3d_ms_median"], g["plan_ms_median"],
                   f"{g['motion_s_median']:.2f}/{g['motion_s_max']:.2f}")
     per_node = Table(f"per node ({main})", ["node", "cut node", "reachable", "outcome", "cut err mm", "angle err deg",
-                                            "in tol", "views"])
+                                            "in tol", "views", "why (not harvested)"])
     for r in all_rows[main]:
         per_node.add(r["node_id"], r.get("cut_node_id", "-"), r["reachable"], r["outcome"], r.get("cut_error_mm", float("nan")),
-                     r.get("angle_error_deg", float("nan")), r.get("within_tolerance", "-"), r["views"])
+                     r.get("angle_error_deg", float("nan")), r.get("within_tolerance", "-"), r["views"],
+                     "" if r["outcome"] == "harvested" else _short(r.get("message", "")))
     notes = [f"outcomes ({s}): {figures[s]['outcomes']}" for s in sources]
     notes += [f"planning + 3D per harvested node ({s}): median {figures[s]['plan_plus_3d_ms_median']:.1f} ms, max "
               f"{figures[s]['plan_plus_3d_ms_max']:.1f} ms (wall time on a shared CPU)" for s in sources]
