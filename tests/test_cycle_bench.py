@@ -39,9 +39,9 @@ def test_lateral_offset_tilt_and_cutting_the_stem_are_caught():
     assert not at_node["within_tolerance"]
 
 
-def test_quick_run_reports_the_figures_and_criteria():
+def test_quick_run_reports_the_figures_and_criteria(tmp_path):
     args = argparse.Namespace(quick=True, seed=0, weights="no-such-weights", nodes=3, image_scale=0.5, config="sim",
-                              json=None)
+                              json=None, log_dir=str(tmp_path / "logs"))
     result = run(args)
     gt = result.figures["sources"]["ground_truth"]
     assert gt["nodes"] == 3 and 0 <= gt["reachable"] <= 3 and gt["harvested"] >= 1
@@ -49,3 +49,6 @@ def test_quick_run_reports_the_figures_and_criteria():
     assert len(result.passed) == 3 and any("no detector weights" in n for n in result.notes)
     rows = result.figures["per_node"]["ground_truth"]
     assert all(r["message"] for r in rows)  # every outcome says why, harvested or not
+    from harvest.cyclelog import iter_cycles
+
+    assert len(list(iter_cycles(tmp_path / "logs" / "ground_truth.jsonl"))) == 3  # kept for harvest replay

@@ -42,6 +42,9 @@ def add_arguments(p) -> None:
     p.add_argument("--nodes", type=int, help="nodes of the row to visit (default 25; --quick 5)")
     p.add_argument("--image-scale", type=float, default=0.5, help="camera image scale of 1280x720 (default 0.5)")
     p.add_argument("--config", default="sim", help="cell config (default sim)")
+    p.add_argument("--log-dir", metavar="DIR", default=None,
+                   help="keep each source's cycle log here (DIR/detector.jsonl, DIR/ground_truth.jsonl; for "
+                        "`harvest replay`); default: a temporary folder, removed")
 
 
 def evaluate_cut(plan, true_B: dict, cutter) -> dict:
@@ -168,8 +171,10 @@ def run(args) -> BenchResult:
     sources = (["detector"] if wpath is not None and wpath.exists() else []) + ["ground_truth"]
     figures, all_rows = {}, {}
     with tempfile.TemporaryDirectory() as tmp:
+        log_dir = Path(getattr(args, "log_dir", None) or tmp)
+        log_dir.mkdir(parents=True, exist_ok=True)
         for src in sources:
-            all_rows[src] = rows = _run_row(config, base, src, weights, nodes, Path(tmp))
+            all_rows[src] = rows = _run_row(config, base, src, weights, nodes, log_dir)
             figures[src] = _figures(rows)
     main = sources[0]
     f = figures[main]
