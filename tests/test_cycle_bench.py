@@ -51,4 +51,19 @@ def test_quick_run_reports_the_figures_and_criteria(tmp_path):
     assert all(r["message"] for r in rows)  # every outcome says why, harvested or not
     from harvest.cyclelog import iter_cycles
 
-    assert len(list(iter_cycles(tmp_path / "logs" / "ground_truth.jsonl"))) == 3  # kept for harvest replay
+    assert len(list(iter_cycles(tmp_path / "logs" / "ground_truth-row0.jsonl"))) == 3  # kept for harvest replay
+
+
+def test_rows_are_pooled_and_listed(tmp_path):
+    args = argparse.Namespace(quick=True, seed=3, weights="no-such-weights", nodes=2, image_scale=0.5, config="sim",
+                              json=None, rows=2, log_dir=str(tmp_path))
+    result = run(args)
+    f = result.figures
+    assert f["row_seeds"] == [3, 4] and sorted(f["by_row"]["ground_truth"]) == [3, 4]
+    rows = f["per_node"]["ground_truth"]
+    assert [r["row_seed"] for r in rows] == [3, 3, 4, 4]
+    pooled = f["sources"]["ground_truth"]
+    assert pooled["nodes"] == 4
+    assert pooled["reachable"] == sum(f["by_row"]["ground_truth"][s]["reachable"] for s in (3, 4))
+    assert {p.name for p in tmp_path.iterdir()} == {"ground_truth-row3.jsonl", "ground_truth-row4.jsonl"}
+    assert any(t.title.startswith("cut within tolerance / reachable, per row") for t in result.tables)

@@ -5,7 +5,8 @@ of each node, an L515-like camera on the flange (eye-in-hand), the in-process Si
 running faster than real time (motion time = the streamed trajectories' duration). The row
 is run twice in the same process: with the detector (when weights are given or shipped)
 and with the scene's ground-truth keypoints (the baseline), so the difference is what the
-detector costs.
+detector costs. ``--rows N`` runs N rows (greenhouse seeds SEED..SEED+N-1): the figures and
+criteria pool their nodes, and each row's share is listed.
 
 Per node: reachable = the planner finds a cycle for the TRUE node from the scan pose;
 harvested = the cycle ran to the drop; cut within tolerance = the true peduncle axis crosses
@@ -42,9 +43,12 @@ def add_arguments(p) -> None:
     p.add_argument("--nodes", type=int, help="nodes of the row to visit (default 25; --quick 5)")
     p.add_argument("--image-scale", type=float, default=0.5, help="camera image scale of 1280x720 (default 0.5)")
     p.add_argument("--config", default="sim", help="cell config (default sim)")
+    p.add_argument("--rows", type=int, default=1,
+                   help="simulated rows (greenhouse seeds SEED .. SEED+ROWS-1), pooled in the figures and "
+                        "criteria, each row's share listed (default 1)")
     p.add_argument("--log-dir", metavar="DIR", default=None,
-                   help="keep each source's cycle log here (DIR/detector.jsonl, DIR/ground_truth.jsonl; for "
-                        "`harvest replay`); default: a temporary folder, removed")
+                   help="keep the cycle logs here (DIR/<source>-row<seed>.jsonl, for `harvest replay`); "
+                        "default: a temporary folder, removed")
 
 
 def evaluate_cut(plan, true_B: dict, cutter) -> dict:
@@ -91,13 +95,13 @@ def _reachable(cell) -> dict:
     return out
 
 
-def _run_row(config, base, source: str, weights, nodes: int, log_dir: Path):
+def _run_row(config, base, source: str, weights, nodes: int, log_path: Path):
     from harvest.cell import build_cell
     from harvest.cycle import HarvestCycle
     from harvest.cyclelog import CycleLog
     from harvest.simworld import row_nodes
 
-    cell = build_cell(config, base, log_path=log_dir / f"{source}.jsonl", keypoint_source=source, weights=weights,
+    cell = build_cell(config, base, log_path=log_path, keypoint_source=source, weights=weights,
                       nodes=nodes)
     try:
         reach = _reachable(cell)
@@ -162,24 +166,38 @@ def run(args) -> BenchResult:
 
     config, base = load_cell_config(args.config)
     nodes = args.nodes or (5 if args.quick else 25)
+    n_rows = getattr(args, "rows", 1) or 1
+    if n_rows < 1:
+        from core.errors import InputError
+
+        raise InputError(f"--rows must be at least 1, got {n_rows}")
     config = config.model_copy(update={
         "camera": config.camera.model_copy(update={"image_scale": args.image_scale}),
-        "arm": config.arm.model_copy(update={"kind": "simulated", "realtime": False}),
-        "sim": config.sim.model_copy(update={"greenhouse_seed": config.sim.greenhouse_seed + args.seed})})
+        "arm": config.arm.model_copy(update={"kind": "simulated", "realtime": False})})
     weights = args.weights or config.keypoints.weights
     wpath = _resolve(weights, base)
     sources = (["detector"] if wpath is not None and wpath.exists() else []) + ["ground_truth"]
-    figures, all_rows = {}, {}
+    seeds = list(range(args.seed, args.seed + n_rows))
+    figures, all_rows, by_row = {}, {}, {}
     with tempfile.TemporaryDirectory() as tmp:
         log_dir = Path(getattr(args, "log_dir", None) or tmp)
         log_dir.mkdir(parents=True, exist_ok=True)
         for src in sources:
-            all_rows[src] = rows = _run_row(config, base, src, weights, nodes, log_dir)
-            figures[src] = _figures(rows)
+            all_rows[src], by_row[src] = [], {}
+            for seed in seeds:
+                row_config = config.model_copy(update={"sim": config.sim.model_copy(
+                    update={"greenhouse_seed": config.sim.greenhouse_seed + seed})})
+                rows = _run_row(row_config, base, src, weights, nodes, log_dir / f"{src}-row{seed}.jsonl")
+                for r in rows:
+                    r["row_seed"] = seed
+                all_rows[src] += rows
+                by_row[src][seed] = _figures(rows)
+            figures[src] = _figures(all_rows[src])
     main = sources[0]
     f = figures[main]
-    table = Table(f"harvest cycles on a simulated row ({nodes} nodes, eye-in-hand, L515 noise, "
-                  f"{int(1280 * args.image_scale)}x{int(720 * args.image_scale)})",
+    where = f"a simulated row (seed {seeds[0]})" if n_rows == 1 else f"{n_rows} simulated rows (seeds {seeds[0]}-{seeds[-1]})"
+    table = Table(f"harvest cycles on {where}, {nodes} nodes each, eye-in-hand, L515 noise, "
+                  f"{int(1280 * args.image_scale)}x{int(720 * args.image_scale)}",
                   ["keypoints", "reachable", "harvested", "cut ok/reachable", "cut err mm (med/max)",
                    "angle err deg (med/max)", "perception ms", "3D ms", "plan ms", "motion s (med/max)"])
     for src in sources:
@@ -189,10 +207,17 @@ def run(args) -> BenchResult:
                   f"{g['angle_error_deg_median']:.1f}/{g['angle_error_deg_max']:.1f}",
                   g["perception_ms_median"], g["pose3d_ms_median"], g["plan_ms_median"],
                   f"{g['motion_s_median']:.2f}/{g['motion_s_max']:.2f}")
-    per_node = Table(f"per node ({main})", ["node", "cut node", "reachable", "outcome", "cut err mm", "angle err deg",
+    tables = [table]
+    if n_rows > 1:
+        t = Table("cut within tolerance / reachable, per row", ["row seed"] + sources)
+        for seed in seeds:
+            t.add(seed, *[f"{by_row[s][seed]['cut_within_tolerance_of_reachable']:.3f} "
+                          f"({by_row[s][seed]['reachable']} reachable)" for s in sources])
+        tables.append(t)
+    per_node = Table(f"per node ({main})", ["row", "node", "cut node", "reachable", "outcome", "cut err mm", "angle err deg",
                                             "in tol", "views", "why (not harvested)"])
     for r in all_rows[main]:
-        per_node.add(r["node_id"], r.get("cut_node_id", "-"), r["reachable"], r["outcome"], r.get("cut_error_mm", float("nan")),
+        per_node.add(r["row_seed"], r["node_id"], r.get("cut_node_id", "-"), r["reachable"], r["outcome"], r.get("cut_error_mm", float("nan")),
                      r.get("angle_error_deg", float("nan")), r.get("within_tolerance", "-"), r["views"],
                      "" if r["outcome"] == "harvested" else _short(r.get("message", "")))
     notes = [f"outcomes ({s}): {figures[s]['outcomes']}" for s in sources]
@@ -204,8 +229,8 @@ def run(args) -> BenchResult:
     if "detector" not in sources:
         notes.append(f"no detector weights at {weights}: only the ground-truth baseline ran; the criteria are "
                      "checked on it (pass --weights PATH for the detector)")
-    result = BenchResult("harvest", {"nodes": nodes, "image_scale": args.image_scale, "sources": figures,
-                                     "per_node": all_rows}, [table, per_node],
+    result = BenchResult("harvest", {"nodes": nodes, "row_seeds": seeds, "image_scale": args.image_scale,
+                                     "sources": figures, "by_row": by_row, "per_node": all_rows}, tables + [per_node],
                          baseline="ground-truth keypoints (the scene's truth) through the same cycle", notes=notes)
     result.passed = {
         f">= 90 % of reachable nodes cut within the cutter's tolerance ({main})": f["cut_within_tolerance_of_reachable"] >= 0.9,
