@@ -105,6 +105,10 @@ def test_detect_applies_the_configured_depth_range_only_with_a_depth_image(frame
     assert scores(depth_m=np.full_like(depth, 0.6)) == every
     assert scores(depth_m=np.full_like(depth, 2.0), depth_range_m=(1.5, 2.5)) == every
     assert len(scores(depth_m=depth)) <= len(every)
+    from core.errors import InputError
+
+    with pytest.raises(InputError, match="align the depth to the colour image"):
+        det.detect(img, depth_m=depth[::2, ::2])
 
 
 def test_a_bad_depth_range_in_the_config_is_refused(tmp_path):

@@ -91,8 +91,13 @@ class Detector:
         dropped first."""
         keep = keep or self.config.inference.keep
         depth_range_m = depth_range_m or self.config.inference.depth_range_m
-        if depths is not None and len(depths) != len(images):
-            raise InputError(f"{len(depths)} depth images for {len(images)} colour images")
+        if depths is not None:
+            if len(depths) != len(images):
+                raise InputError(f"{len(depths)} depth images for {len(images)} colour images")
+            for im, dm in zip(images, depths):
+                if np.shape(dm)[:2] != np.shape(im)[:2]:
+                    raise InputError(f"the depth image is {np.shape(dm)[1]}x{np.shape(dm)[0]} but the colour image "
+                                     f"{np.shape(im)[1]}x{np.shape(im)[0]}: align the depth to the colour image first")
         thr = self.config.inference.score_threshold if score_threshold is None else score_threshold
         prepared = [self._tensor(im) for im in images]
         outputs = self.model([t for t, _ in prepared])
