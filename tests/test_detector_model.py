@@ -76,3 +76,14 @@ def test_missing_and_mismatched_weights_give_clear_errors(tmp_path):
     ref = torch.load(other, weights_only=True)["model"]
     key = "roi_heads.keypoint_head.0.weight"
     assert torch.equal(det.model.state_dict()[key], ref[key])
+
+
+def test_every_shipped_detector_config_loads_and_light_long_only_lengthens_light():
+    from pathlib import Path
+
+    names = sorted(p.stem for p in (Path(__file__).resolve().parents[1] / "configs" / "detector").glob("*.yaml"))
+    assert {"paper", "light", "light-long"} <= set(names)
+    cfgs = {n: load_detector_config(n) for n in names}
+    light, long = cfgs["light"], cfgs["light-long"]
+    assert long.model == light.model and long.augment == light.augment and long.inference == light.inference
+    assert long.train.iterations > light.train.iterations and min(long.train.lr_steps) > light.train.iterations
