@@ -43,12 +43,12 @@ augment:
   hflip: 0.5
 train:
   batch_size: 4
-  iterations: 4600
+  iterations: 9000
   lr: 0.01
   momentum: 0.9
   weight_decay: 0.0001
   lr_steps:
-  - 3800
+  - 8200
   gamma: 0.1
   warmup_iterations: 100
   clip_grad_norm: 10.0

@@ -1,7 +1,7 @@
 """Peduncle-node detector on a held-out synthetic test set, and its speed next to ``paper``.
 
 Renders (or reuses, with --data) a synthetic test set from seeds never used in training
-(the shipped model trained on seeds 1000 and 1001; the test set uses --test-seed, default 5000;
+(the shipped model trained on seeds 1000, 1001 and 1002; the test set uses --test-seed, default 5000;
 --quick: 30 images, else 100), runs the shipped light model and reports section 2.3's
 figures, for three selections: the paper's mode (most confident detection) and ``aimed``
 (the confident detection nearest the image centre) against the aimed-at node, and every
@@ -28,7 +28,7 @@ from harvest.commands.evaluate import add_depth_arguments, depth_range
 
 HELP = "detector accuracy on held-out synthetic scenes and light vs paper inference time"
 DEFAULT_WEIGHTS = Path(__file__).resolve().parents[2] / "models" / "detector_light.pt"
-TRAIN_SEEDS_NOTE = "training sets: harvest synth --seed 1000 and --seed 1001 (450 frames each)"
+TRAIN_SEEDS_NOTE = "training sets: harvest synth --seed 1000, 1001 and 1002 (450 frames each)"
 
 
 def add_arguments(p) -> None:
