@@ -392,6 +392,10 @@ class HarvestCycle:
         timings["scan_motion_s"] += self._stream_to("to_scan", target.q_scan)
         view = self._look(target.viewpoint, None, enter, timings)
         views.append(view)
+        # every view's estimate is checked against where the scan aimed (the row map), not
+        # against the previous view's estimate: a wrong first estimate must not lead the
+        # second views, step by step, away from the node
+        origin_B = _scan_aim(view, pcfg.view_distance_m) if self._scan_aimed() else None
         best = view
         # more views while the estimate is not trusted: the other preferred viewpoints around
         # the estimated node, then the first view swung 20 deg either way about it (or, with no
@@ -416,7 +420,7 @@ class HarvestCycle:
                 continue
             enter(State.SECOND_VIEW, f"{vp}: {best.quality_reason}")
             timings["scan_motion_s"] += self._stream_to("second_view", q2)
-            v2 = self._look(target.viewpoint if vp == "swing" else vp, centre, enter, timings)
+            v2 = self._look(target.viewpoint if vp == "swing" else vp, centre, enter, timings, origin_B)
             views.append(v2)
             if v2.quality_ok:
                 pair = next((t for t in trusted if views_agree(t, v2, pcfg)), None)
@@ -485,7 +489,12 @@ class HarvestCycle:
         return Outcome.HARVESTED, f"cut at {np.round(plan.cut_pose.cut.translation, 3).tolist()} m (base)"
 
     # -------------------------------------------------------------- perception
-    def _look(self, viewpoint: str, expect_B, enter, timings) -> View:
+    def _scan_aimed(self) -> bool:
+        """Whether the scan pose aims the camera on the arm at the node (``sim_row``), from
+        ``perception.view_distance_m``."""
+        return self.cell.config.scan.kind == "sim_row" and self.cell.calibration.mounting == "eye_in_hand"
+
+    def _look(self, viewpoint: str, expect_B, enter, timings, origin_B=None) -> View:
         cell = self.cell
         arm, camera = cell.arm, cell.camera
         enter(State.CAPTURE, viewpoint)
@@ -499,10 +508,9 @@ class HarvestCycle:
         frame = camera.capture()
         timings["capture_ms"] += (time.perf_counter() - t) * 1e3
         view = View(viewpoint, q, X_B_T, X_B_C, frame)
-        # a sim_row scan pose aims the camera on the arm at the node from view_distance_m
-        aimed = cell.config.scan.kind == "sim_row" and cell.calibration.mounting == "eye_in_hand"
         perceive(view, cell.keypoints, camera, cell.config.perception, expect_B, timings, enter,
-                 aim_depth_m=cell.config.perception.view_distance_m if aimed else None)
+                 aim_depth_m=cell.config.perception.view_distance_m if self._scan_aimed() else None,
+                 origin_B=origin_B)
         return view
 
     def _second_view_joints(self, points_B: dict | None, viewpoint: str, X_B_C1: Transform | None = None,
@@ -596,13 +604,15 @@ class HarvestCycle:
 
 
 def perceive(view: View, keypoints, camera, pc, expect_B=None, timings: dict | None = None,
-             enter: Callable | None = None, aim_depth_m: float | None = None) -> View:
+             enter: Callable | None = None, aim_depth_m: float | None = None, origin_B=None) -> View:
     """Detect, choose, lift to 3D and transform to B for one captured ``view`` (its frame and
     X_B_C set); fills ``candidates``, ``chosen``, ``pose``, ``points_B``, ``quality_ok``.
     ``expect_B``: where the node should be (second view), else the image centre is preferred.
     Candidates whose depth at N is more than ``pc.max_depth_offset_m`` off the expected node's
     (``expect_B``'s, else ``aim_depth_m`` when given) are not chosen: another row's nodes;
-    with neither, those outside the detector's ``inference.depth_range_m`` are not."""
+    with neither, those outside the detector's ``inference.depth_range_m`` are not. An
+    estimate whose N is more than ``pc.max_aim_offset_mm`` from ``origin_B`` (where the scan
+    aimed; default: the expected node / aim point) is not trusted."""
     from perception.pose3d import estimate_node_pose
 
     timings = timings if timings is not None else {"detect_ms": 0.0, "pose3d_ms": 0.0}
@@ -658,8 +668,9 @@ def perceive(view: View, keypoints, camera, pc, expect_B=None, timings: dict | N
     support = depth_support(view.pose)
     if support < pc.min_points:
         reasons.append(f"{support} points behind the weakest keypoint or line < {pc.min_points}")
-    if aim_B is not None and pc.max_aim_offset_mm is not None:
-        off_mm = float(np.linalg.norm(view.points_B["N"] - aim_B)) * 1e3
+    anchor_B = np.asarray(origin_B, float) if origin_B is not None else aim_B
+    if anchor_B is not None and pc.max_aim_offset_mm is not None:
+        off_mm = float(np.linalg.norm(view.points_B["N"] - anchor_B)) * 1e3
         if off_mm > pc.max_aim_offset_mm:
             reasons.append(f"N is {off_mm:.0f} mm from where the camera was aimed (> {pc.max_aim_offset_mm:.0f} mm): "
                            "another row's node or no node")
@@ -742,6 +753,11 @@ def plausibility(points_C, X_B_C, pc) -> list[str]:
     return reasons
 
 
+def _scan_aim(first: View, distance_m: float) -> np.ndarray:
+    """The point [m, B] the first (scan) view aims at: ``distance_m`` along its optical axis."""
+    return first.X_B_C.apply([0.0, 0.0, distance_m])
+
+
 def _node_anchor(best: View, first: View, distance_m: float) -> np.ndarray:
     """Where the node is believed to be [m, B], for aiming and choosing in another view: the
     trusted estimate's N; for an untrusted one only its 2D N is believed (an occluder in front
@@ -753,7 +769,7 @@ def _node_anchor(best: View, first: View, distance_m: float) -> np.ndarray:
     if best.chosen is not None and best.frame is not None:
         ray = best.frame.intrinsics.deproject(np.asarray(best.chosen.keypoints_px[1], float)[None, :], 1.0)[0]
         return best.X_B_C.apply(ray / np.linalg.norm(ray) * distance_m)
-    return first.X_B_C.apply([0.0, 0.0, distance_m])
+    return _scan_aim(first, distance_m)
 
 
 def nominal_node(centre_B, view: View) -> dict:

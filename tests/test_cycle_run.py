@@ -298,3 +298,29 @@ def test_an_estimate_away_from_the_aim_point_is_never_cut(sim_config, tmp_path):
     states = [t["state"] for t in r.transitions]
     assert State.APPROACH.value not in states and State.CUT.value not in states
     cell.close()
+
+
+def test_the_aim_check_measures_from_where_the_scan_aimed_not_from_the_last_estimate(sim_config):
+    """A second view is aimed at the first view's estimate; if that estimate was a wrong
+    node, the next one must still be judged against the scan's aim point (the row map), or
+    the views could walk away from the node one estimate at a time."""
+    from test_perception_pose3d import make_scene
+
+    from core.transforms import Transform
+    from harvest.cycle import View, perceive
+
+    pc = sim_config[0].perception
+    X_B_C = Transform(np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]), [0.0, 0.0, 0.0])
+    frame, kp, box, _points = make_scene(alpha_up_deg=80.0, out_of_plane_deg=20.0, tilt_deg=0.0)
+
+    def look(**kw):
+        return perceive(View("V1", np.zeros(6), Transform.identity(), X_B_C, frame), _Keypoints(kp, box), None, pc, **kw)
+
+    first = look()
+    assert first.quality_ok, first.quality_reason
+    N_B = first.points_B["N"]
+    assert look(expect_B=N_B).quality_ok  # aimed at its own estimate: nothing to say
+    far = N_B + np.array([0.0, 0.0, 1e-3 * (pc.max_aim_offset_mm + 50.0)])
+    drifted = look(expect_B=N_B, origin_B=far)
+    assert not drifted.quality_ok and "from where the camera was aimed" in drifted.quality_reason
+    assert look(expect_B=far, origin_B=N_B).quality_ok
