@@ -53,12 +53,17 @@ def test_evaluate_colour_only_and_a_bad_depth_range(testset, tmp_path, capsys):
 @pytest.mark.slow
 def test_bench_detector_quick_judges_each_selection(testset, tmp_path, capsys):
     out = tmp_path / "bench.json"
-    assert main(["bench", "detector", "--quick", "--data", str(testset), "--json", str(out)]) == 0
+    assert main(["bench", "detector", "--quick", "--data", str(testset), "--leaf-frames", "2", "--cache",
+                 str(tmp_path / "cache"), "--json", str(out)]) == 0
     figures = json.loads(out.read_text())
     assert figures["figures"]["test_set"]["images"] == 3
     passed = figures["criteria"]
     assert {"AP@0.5 >= 0.95 (paper's mode (most confident))", "AP@0.5 >= 0.95 (aimed (nearest the centre))",
             "light median <= 300 ms per 1280x720 image"} <= set(passed)
+    leaf = figures["figures"]["leaf_frames"]
+    assert leaf["seed"] == 5001 and set(leaf["selections"]) == set(figures["figures"]["evaluation"]["selections"])
+    assert all(a["n_frames"] == 2 for a in leaf["selections"].values())  # every frame is aimed at a leaf node
+    assert any(k.startswith("leaf-node detections") and "aimed, depth range, 2 frames" in k for k in passed)
     t = figures["figures"]["timing_ms"]
     assert t["paper_over_light"] > 1.0  # ResNet50-FPN at 800 px is slower than the light model
     assert "Selections" in capsys.readouterr().out

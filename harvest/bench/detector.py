@@ -9,7 +9,9 @@ detection against every labelled node; on a depth range (the configuration's
 ``inference.depth_range_m``, or --depth-range) also the first two among the detections
 whose N lies in it (the paper's section 4.2). Figures: AP (all-point and COCO) and F1 at IoU 0.5 / 0.75 / 0.5:0.95, PDJ
 at f = 0.05 / 0.1 / 0.2 per keypoint, OKS AP, angle MAE / MRE (alpha-anno, alpha-kp,
-alpha-4kp) and leaf-node false positives on frames aimed at leaf nodes.
+alpha-4kp) and leaf-node false positives: on the test set's frames aimed at leaf nodes, and
+on a set of --leaf-frames frames all aimed at leaf nodes (rendered from --test-seed + 1; a
+test set of 100 frames has only about 7, too few to tell 2 %).
 
 Timing: median inference per 1280x720 image of the light model (shipped weights) and of
 ``paper`` (ResNet50-FPN, random weights, detections capped at 5 since random weights
@@ -43,7 +45,26 @@ def add_arguments(p) -> None:
                    help="selection for the angle figures and the detailed tables (default aimed: the confident "
                         "detection nearest the image centre, as the harvest cycle chooses); the table of "
                         "selections shows the paper's mode beside it")
+    p.add_argument("--leaf-frames", type=int, default=None,
+                   help="frames aimed at leaf (petiole) nodes, rendered from --test-seed + 1, for the leaf "
+                        "false-positive figure (default 50, --quick 10; 0: only the test set's own)")
     add_depth_arguments(p)
+
+
+def _rendered(args, n: int, seed: int, distractor_share: float = 0.1):
+    import hashlib
+    import json
+
+    from harvest.sim.scene import SceneConfig, render_dataset
+    from perception.dataset import Dataset
+
+    # the cache key includes the scene defaults, so a changed labelling policy re-renders
+    key = hashlib.sha1(json.dumps(SceneConfig().model_dump(mode="json"), sort_keys=True).encode()).hexdigest()[:8]
+    name = f"seed{seed}-n{n}-{key}" + ("" if distractor_share == 0.1 else f"-leaf{distractor_share:g}")
+    root = Path(args.cache) / name
+    if not (root / "annotations.json").exists():
+        render_dataset(root, n, seed, distractor_share=distractor_share, overwrite=True, progress=False)
+    return Dataset.open(root)
 
 
 def _test_set(args, n: int):
@@ -52,17 +73,26 @@ def _test_set(args, n: int):
     if args.data:
         ds = Dataset.open(args.data)
         return Dataset(ds.root, ds.samples[:n], ds.info)
-    import hashlib
-    import json
+    return _rendered(args, n, args.test_seed)
 
-    from harvest.sim.scene import SceneConfig, render_dataset
 
-    # the cache key includes the scene defaults, so a changed labelling policy re-renders
-    key = hashlib.sha1(json.dumps(SceneConfig().model_dump(mode="json"), sort_keys=True).encode()).hexdigest()[:8]
-    root = Path(args.cache) / f"seed{args.test_seed}-n{n}-{key}"
-    if not (root / "annotations.json").exists():
-        render_dataset(root, n, args.test_seed, overwrite=True, progress=False)
-    return Dataset.open(root)
+def _leaf_false_positives(detector, ds, thr: float, depth_range_m) -> dict:
+    """Per selection, the frames of ``ds`` (aimed at leaf nodes) whose kept detection lies on
+    no annotated peduncle node."""
+    from perception.detector.detection import keep_detections, within_depth
+    from perception.evaluation.report import leaf_false_positives, run_detector
+
+    preds, _ = run_detector(detector, ds, score_threshold=0.05, progress=False, keep="all")
+    sizes = [(s.width, s.height) for s in ds.samples]
+    near = None
+    if depth_range_m is not None:
+        near = [within_depth(p, s.load_frame().depth_m, depth_range_m) for p, s in zip(preds, ds.samples)]
+    ways = {"paper's mode (most confident)": ("most_confident", preds), "aimed (nearest the centre)": ("aimed", preds)}
+    if near is not None:
+        ways.update({"paper's mode, depth range": ("most_confident", near), "aimed, depth range": ("aimed", near)})
+    ways["every detection"] = ("all", preds)
+    return {name: leaf_false_positives(ds.samples, [keep_detections(p, mode, wh, thr) for p, wh in zip(ps, sizes)], thr)
+            for name, (mode, ps) in ways.items()}
 
 
 def _time(detector, images, repeats: int = 1) -> dict:
@@ -90,6 +120,12 @@ def run(args) -> BenchResult:
     result, _ = evaluate_detector(light, ds, args.report, keep=args.keep, progress=False,
                                   depth_range_m=depth_range(args))
     rng = result["meta"]["depth_range_m"]
+    n_leaf = args.leaf_frames if args.leaf_frames is not None else (10 if args.quick else 50)
+    leaf = leaf_ds = None
+    if n_leaf > 0:
+        leaf_ds = _rendered(args, n_leaf, args.test_seed + 1, distractor_share=1.0)
+        leaf = _leaf_false_positives(light, leaf_ds, light.config.inference.score_threshold,
+                                     tuple(rng) if rng else None)
     sel = f"{args.keep}" + (f", N {rng[0]}-{rng[1]} m away" if rng else ", colour only")
     o = result["overall"]
     det, pdj, ang = o["detection"], o["pdj"], o.get("angles", {})
@@ -137,7 +173,15 @@ def run(args) -> BenchResult:
     t.add("paper (ResNet50-FPN, random weights)", t_paper["median_ms"], t_paper["p99_ms"], t_paper["n"])
     tables.append(t)
 
-    fp = o["false_positives"]
+    if leaf is not None:
+        t = Table(f"Frames aimed at leaf nodes ({len(leaf_ds)}, seed {args.test_seed + 1}): a kept detection on no "
+                  "peduncle node", ["kept", "frames", "with a leaf-node detection", "share"])
+        for name, a in leaf.items():
+            t.add(name, a["n_frames"], a["n_with_detection"], a["rate"])
+        tables.append(t)
+    primary = {"most_confident": "paper's mode", "aimed": "aimed"}[args.keep]
+    primary = f"{primary}, depth range" if rng else next(k for k in result["selections"] if k.startswith(primary))
+    fp = leaf[primary] if leaf is not None else o["false_positives"]
     p02 = pdj["0.2"]
     mae_ok = bool(ang) and all(
         np.isfinite(ang["alpha_kp"][s]["mae_deg"]) and ang["alpha_kp"][s]["mae_deg"] <= 1.5 * ang["alpha_anno"][s]["mae_deg"]
@@ -150,13 +194,16 @@ def run(args) -> BenchResult:
             q["mean"] >= 94.0 and all(q["per_keypoint"][k] >= 90.0 for k in "UNDP"))
     passed.update({
         f"alpha-kp MAE <= 1.5 x alpha-anno MAE (keep: {sel})": mae_ok,
-        "leaf-node detections in <= 2 % of distractor frames": fp["n_frames"] > 0 and fp["rate"] <= 0.02,
+        f"leaf-node detections in <= 2 % of distractor frames ({primary}, {fp['n_frames']} frames)":
+            fp["n_frames"] > 0 and fp["rate"] <= 0.02,
         "light median <= 300 ms per 1280x720 image": t_light["median_ms"] <= 300.0,
     })
     figures = {
         "test_set": {"root": str(ds.root), "images": len(ds), "seed": args.test_seed if not args.data else None},
         "weights": str(args.weights),
         "evaluation": {k: v for k, v in result.items() if k != "curves"},
+        "leaf_frames": None if leaf is None else {"root": str(leaf_ds.root), "seed": args.test_seed + 1,
+                                                   "selections": leaf},
         "timing_ms": {"light": t_light, "paper_random_weights": t_paper,
                       "paper_over_light": t_paper["median_ms"] / t_light["median_ms"]},
         "seconds": time.perf_counter() - t0,
