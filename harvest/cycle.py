@@ -43,7 +43,7 @@ import numpy as np
 from core.errors import ArmError, HarvestError, InputError, NoDepthError, PerceptionError, PlanningError
 from core.transforms import Transform
 from perception import KEYPOINT_NAMES
-from perception.detector.detection import depth_at_px
+from perception.detector.detection import within_depth
 
 
 class State(enum.StrEnum):
@@ -165,15 +165,10 @@ def choose(candidates: list[Candidate], expect_px, min_score: float) -> Candidat
 
 
 def depth_gate(candidates: list[Candidate], frame, near_m: float, far_m: float) -> list[Candidate]:
-    """The candidates whose N has depth (:func:`~perception.detector.detection.depth_at_px`)
-    within [``near_m``, ``far_m``]; one without depth there stays (the 3D stage will say why
-    it cannot lift it)."""
-    keep = []
-    for c in candidates:
-        z = depth_at_px(frame.depth_m, c.keypoints_px[1])
-        if not np.isfinite(z) or near_m <= z <= far_m:
-            keep.append(c)
-    return keep
+    """The candidates whose N has depth within [``near_m``, ``far_m``] in ``frame``
+    (:func:`~perception.detector.detection.within_depth`); one without depth there stays (the
+    3D stage will say why it cannot lift it)."""
+    return within_depth(candidates, frame.depth_m, (near_m, far_m))
 
 
 # ---------------------------------------------------------------------------- results

@@ -77,22 +77,17 @@ def _test_set(args, n: int):
 
 
 def _leaf_false_positives(detector, ds, thr: float, depth_range_m) -> dict:
-    """Per selection, the frames of ``ds`` (aimed at leaf nodes) whose kept detection lies on
-    no annotated peduncle node."""
-    from perception.detector.detection import keep_detections, within_depth
-    from perception.evaluation.report import leaf_false_positives, run_detector
+    """Per selection (those the evaluation compares), the frames of ``ds`` (aimed at leaf
+    nodes) whose kept detection lies on no annotated peduncle node."""
+    from perception.detector.detection import keep_detections
+    from perception.evaluation.report import depth_filtered, leaf_false_positives, run_detector, selection_ways
 
     preds, _ = run_detector(detector, ds, score_threshold=0.05, progress=False, keep="all")
     sizes = [(s.width, s.height) for s in ds.samples]
-    near = None
-    if depth_range_m is not None:
-        near = [within_depth(p, s.load_frame().depth_m, depth_range_m) for p, s in zip(preds, ds.samples)]
-    ways = {"paper's mode (most confident)": ("most_confident", preds), "aimed (nearest the centre)": ("aimed", preds)}
-    if near is not None:
-        ways.update({"paper's mode, depth range": ("most_confident", near), "aimed, depth range": ("aimed", near)})
-    ways["every detection"] = ("all", preds)
-    return {name: leaf_false_positives(ds.samples, [keep_detections(p, mode, wh, thr) for p, wh in zip(ps, sizes)], thr)
-            for name, (mode, ps) in ways.items()}
+    near = None if depth_range_m is None else depth_filtered(preds, ds.samples, depth_range_m)
+    return {name: leaf_false_positives(
+                ds.samples, [keep_detections(p, mode, wh, thr) for p, wh in zip(near if by_depth else preds, sizes)], thr)
+            for name, mode, _truth, by_depth in selection_ways("target", near is not None)}
 
 
 def _time(detector, images, repeats: int = 1) -> dict:
@@ -179,8 +174,8 @@ def run(args) -> BenchResult:
         for name, a in leaf.items():
             t.add(name, a["n_frames"], a["n_with_detection"], a["rate"])
         tables.append(t)
-    primary = {"most_confident": "paper's mode", "aimed": "aimed"}[args.keep]
-    primary = f"{primary}, depth range" if rng else next(k for k in result["selections"] if k.startswith(primary))
+    primary = next(name for name, a in result["selections"].items()
+                   if a["keep"] == args.keep and a["depth_range"] == bool(rng))
     fp = leaf[primary] if leaf is not None else o["false_positives"]
     p02 = pdj["0.2"]
     mae_ok = bool(ang) and all(

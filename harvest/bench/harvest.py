@@ -166,7 +166,7 @@ def run(args) -> BenchResult:
 
     config, base = load_cell_config(args.config)
     nodes = args.nodes or (5 if args.quick else 25)
-    n_rows = getattr(args, "rows", 1) or 1
+    n_rows = getattr(args, "rows", 1)
     if n_rows < 1:
         from core.errors import InputError
 

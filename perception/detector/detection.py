@@ -95,9 +95,9 @@ def depth_at_px(depth_m: np.ndarray, px, half: int = 3) -> float:
     return float(np.median(valid)) if valid.size else float("nan")
 
 
-def within_depth(dets: list[Detection], depth_m: np.ndarray, depth_range_m: tuple[float, float]) -> list[Detection]:
-    """The detections whose N lies within ``depth_range_m`` = (near, far) of the camera
-    (:func:`depth_at_px`), in their order: the paper's section 4.2, depth to ignore the
+def within_depth(dets: list, depth_m: np.ndarray, depth_range_m: tuple[float, float]) -> list:
+    """The detections (anything with ``keypoints_px``: U, N, D, P) whose N lies within
+    ``depth_range_m`` = (near, far) of the camera (:func:`depth_at_px`), in their order: the paper's section 4.2, depth to ignore the
     nodes of the rows behind. A detection with no depth at N stays (the 3D stage will say
     why it cannot lift it)."""
     near, far = depth_range_m

@@ -412,6 +412,25 @@ def write_report(result: dict, out: str | Path, dataset: Dataset | None = None, 
     return md
 
 
+def depth_filtered(preds: list[list[Detection]], samples: Sequence[Sample],
+                   depth_range_m: tuple[float, float]) -> list[list[Detection]]:
+    """Each image's detections whose N lies within ``depth_range_m`` of the camera (its
+    sample's aligned depth; :func:`~perception.detector.detection.within_depth`)."""
+    return [within_depth(p, s.load_frame().depth_m, depth_range_m) for p, s in zip(preds, samples)]
+
+
+def selection_ways(gt_mode: str, with_depth: bool) -> list[tuple[str, str, str, bool]]:
+    """The selections a report compares, as (name, keep mode, truth, among the depth-filtered
+    detections): the paper's mode and ``aimed`` against ``gt_mode`` (with the depth range
+    too when ``with_depth``), and every detection against every annotated node."""
+    ways = [("paper's mode (most confident)", "most_confident", gt_mode, False),
+            ("aimed (nearest the centre)", "aimed", gt_mode, False)]
+    if with_depth:
+        ways += [("paper's mode, depth range", "most_confident", gt_mode, True),
+                 ("aimed, depth range", "aimed", gt_mode, True)]
+    return ways + [("every detection", "all", "all", False)]
+
+
 def evaluate_detector(detector, dataset: Dataset, out: str | Path | None, *, keep: str | None = None,
                       gt_mode: str = "target", score_threshold: float | None = None, pose_method: str = "paper",
                       angles: bool = True, progress: bool = True, title: str | None = None,
@@ -430,19 +449,12 @@ def evaluate_detector(detector, dataset: Dataset, out: str | Path | None, *, kee
         depth_range_m = None  # a colour-only dataset: the paper's setting
     preds_all, times = run_detector(detector, dataset, score_threshold=0.05, progress=progress, keep="all")
     sizes = [(s.width, s.height) for s in dataset.samples]
-    near = None
-    if depth_range_m is not None:
-        near = [within_depth(p, s.load_frame().depth_m, depth_range_m) for p, s in zip(preds_all, dataset.samples)]
-    preds = [keep_detections(p, keep, wh, thr) for p, wh in zip(near or preds_all, sizes)]
+    near = None if depth_range_m is None else depth_filtered(preds_all, dataset.samples, depth_range_m)
+    preds = [keep_detections(p, keep, wh, thr) for p, wh in zip(preds_all if near is None else near, sizes)]
     result = evaluate(dataset, preds, angles=angles and all(s.has_depth for s in dataset.samples),
                       pose_method=pose_method, score_threshold=thr, gt_mode=gt_mode, progress=progress)
-    ways = [("paper's mode (most confident)", "most_confident", gt_mode, False),
-            ("aimed (nearest the centre)", "aimed", gt_mode, False), ("every detection", "all", "all", False)]
-    if near is not None:
-        ways[2:2] = [("paper's mode, depth range", "most_confident", gt_mode, True),
-                     ("aimed, depth range", "aimed", gt_mode, True)]
     result["selections"] = {}
-    for name, mode, truth, by_depth in ways:
+    for name, mode, truth, by_depth in selection_ways(gt_mode, near is not None):
         if (mode, truth, by_depth) == (keep, gt_mode, near is not None):
             o = result["overall"]  # the selection evaluated above
         else:
