@@ -6,7 +6,7 @@ import numpy as np
 
 from perception.dataset import Dataset
 from perception.detector.config import AugmentConfig
-from perception.detector.data import FLIP_MAP, KeypointDataset, augment, keep_sample, target_of
+from perception.detector.data import FLIP_MAP, KeypointDataset, augment, is_negative, keep_sample, target_of
 from perception.detector.toy import write_toy_dataset
 
 
@@ -22,6 +22,21 @@ def test_images_with_a_labelled_keypoint_are_kept(tmp_path):
     img, target = train[0]
     assert img.shape == (3, 120, 160) and 0 <= img.min() and img.max() <= 1
     assert target["keypoints"].shape == (1, 4, 3) and target["labels"].tolist() == [1]
+
+
+def test_images_without_nodes_are_kept_as_negatives_only_when_asked(tmp_path):
+    root = write_toy_dataset(tmp_path / "ds", 2, seed=1, negatives=2)
+    coco = json.loads((root / "annotations.json").read_text())
+    coco["annotations"][0]["keypoints"] = [0, 0, 0] * 4  # an annotated node without labels is no negative
+    (root / "annotations.json").write_text(json.dumps(coco))
+    ds = Dataset.open(root)
+    assert [is_negative(s) for s in ds] == [False, False, True, True]
+    assert len(KeypointDataset(ds)) == 1
+    train = KeypointDataset(ds, negatives=True)
+    assert len(train) == 3
+    _, target = train[2]
+    assert target["boxes"].shape == (0, 4) and target["keypoints"].shape == (0, 4, 3)
+    assert target["labels"].numel() == 0
 
 
 def test_flip_mirrors_x_and_keeps_keypoint_order(tmp_path):

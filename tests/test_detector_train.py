@@ -62,3 +62,13 @@ def test_training_is_deterministic(tmp_path):
     a = train(tiny_config(2), data, tmp_path / "a", progress=False)
     b = train(tiny_config(2), data, tmp_path / "b", progress=False)
     assert a["losses"] == pytest.approx(b["losses"], rel=1e-5)
+
+
+def test_training_takes_negative_images(tmp_path):
+    """Hard negatives (images without any node) go through the Keypoint R-CNN losses."""
+    torch.set_num_threads(2)
+    data = write_toy_dataset(tmp_path / "ds", 2, seed=3, negatives=2)
+    cfg = tiny_config(2)
+    cfg = cfg.model_copy(update={"train": cfg.train.model_copy(update={"negative_images": True})})
+    out = train(cfg, data, tmp_path / "run", progress=False)
+    assert len(out["losses"]) == 2 and np.all(np.isfinite(out["losses"]))

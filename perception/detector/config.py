@@ -93,6 +93,9 @@ class TrainConfig(ConfigModel):
     num_workers: int = 2
     threads: int | None = None
     """torch CPU threads (None: torch's default)."""
+    negative_images: bool = False
+    """Also train on the images without any annotated node (distractor-only frames) as hard
+    negatives; ``false``: only images with a labelled node, as in the paper."""
 
 
 class InferenceConfig(ConfigModel):

@@ -2,8 +2,10 @@
 
 Reads any folder :meth:`perception.dataset.Dataset.open` reads (our synthetic sets, COCO
 Annotator and CVAT exports). Images are kept when at least one node has a labelled
-keypoint (COCO visibility > 0); torchvision's reference loader would drop every image
-with fewer than 10 visible keypoints, i.e. all of ours. Horizontal flip mirrors x and keeps
+keypoint (COCO visibility > 0), as in the paper; torchvision's reference loader would drop
+every image with fewer than 10 visible keypoints, i.e. all of ours. With ``negatives``,
+images without any annotated node (our distractor-only frames, aimed at leaf nodes) are
+kept too, as hard negatives: every proposal on them is background. Horizontal flip mirrors x and keeps
 U, N, D, P in place (the identity flip map: they have no left/right twins).
 
 Augmentation is drawn from ``numpy.random.default_rng([seed, epoch, index])``, so a run is
@@ -32,6 +34,11 @@ FLIP_MAP: tuple[int, ...] = (0, 1, 2, 3)
 def keep_sample(sample: Sample) -> bool:
     """An image is used for training when some node has at least one labelled keypoint."""
     return any((np.asarray(n.visibility) > 0).any() for n in sample.nodes)
+
+
+def is_negative(sample: Sample) -> bool:
+    """An image without any annotated node: all it shows is background (hard negatives)."""
+    return not sample.nodes
 
 
 def target_of(sample: Sample) -> dict[str, np.ndarray]:
@@ -86,9 +93,10 @@ class KeypointDataset(torch.utils.data.Dataset):
     """Training view of a dataset: (image tensor (3, H, W) in [0, 1], target dict)."""
 
     def __init__(self, dataset: Dataset | str | Path | list, augment_cfg: AugmentConfig | None = None,
-                 seed: int = 0, short_side: int | None = None):
+                 seed: int = 0, short_side: int | None = None, negatives: bool = False):
         """``dataset``: one dataset (folder, COCO JSON or an open :class:`Dataset`) or a list
-        of them, used together."""
+        of them, used together. ``negatives``: also keep the images without any annotated
+        node (:func:`is_negative`)."""
         self.samples = []
         for d in dataset if isinstance(dataset, (list, tuple)) else [dataset]:
             ds = d if isinstance(d, Dataset) else Dataset.open(d)
@@ -98,6 +106,8 @@ class KeypointDataset(torch.utils.data.Dataset):
                     f"dataset {ds.root} has no image with a labelled peduncle-node keypoint "
                     f"({len(ds.samples)} images, {ds.num_nodes} nodes); nothing to train on")
             self.samples += kept
+            if negatives:
+                self.samples += [s for s in ds.samples if is_negative(s)]
         self.augment_cfg = augment_cfg
         self.seed = seed
         self.epoch = 0

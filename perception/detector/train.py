@@ -90,7 +90,8 @@ def train(config: DetectorConfig, data: str | Path | list, out: str | Path, *, r
         save_config(config, out / CONFIG)
 
     _seed_all(tc.seed)
-    dataset = KeypointDataset(data, config.augment, seed=tc.seed, short_side=config.model.min_size)
+    dataset = KeypointDataset(data, config.augment, seed=tc.seed, short_side=config.model.min_size,
+                              negatives=tc.negative_images)
     model = build_model(config)
     start = 0
     ckpt_path = out / CHECKPOINT
