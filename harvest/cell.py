@@ -133,6 +133,12 @@ class PerceptionSection(ConfigModel):
     or the node a second view looks at) is another row's node or no node at all: not trusted,
     never cut (a neighbour on the same plant, ~200 mm away, may be cut); null: no check.
     Applies where the depth gate does."""
+    max_pick_offset_mm: float | None = Field(80.0, gt=0.0)
+    """a detection whose N lies farther than this across the image from where the camera was
+    aimed (measured at the aimed depth) is another node, a neighbour on the same plant
+    (~150-250 mm away) or a leaf node beside it, and is not chosen: the cycle cuts the node
+    it was sent to or none. null: any detection may be chosen. Applies where the depth gate
+    does."""
     max_depth_offset_m: float | None = Field(0.2, gt=0.0)
     """a detection whose N the depth image puts this much nearer or farther than the node the
     camera is aimed at is another row's node (the paper's section 4.2: depth tells the

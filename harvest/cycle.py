@@ -164,6 +164,13 @@ def choose(candidates: list[Candidate], expect_px, min_score: float) -> Candidat
     return min(good, key=lambda c: (float(np.linalg.norm(c.keypoints_px[1] - expect)) - 200.0 * c.score))
 
 
+def pick_gate(candidates: list[Candidate], expect_px, radius_px: float) -> list[Candidate]:
+    """The candidates whose N lies within ``radius_px`` of ``expect_px`` (where the camera
+    was aimed): the others are other nodes."""
+    expect = np.asarray(expect_px, float)
+    return [c for c in candidates if float(np.linalg.norm(np.asarray(c.keypoints_px[1], float) - expect)) <= radius_px]
+
+
 def depth_gate(candidates: list[Candidate], frame, near_m: float, far_m: float) -> list[Candidate]:
     """The candidates whose N has depth within [``near_m``, ``far_m``] in ``frame``
     (:func:`~perception.detector.detection.within_depth`); one without depth there stays (the
@@ -630,11 +637,19 @@ def perceive(view: View, keypoints, camera, pc, expect_B=None, timings: dict | N
         cands = depth_gate(cands, frame, float(aim_C[2]) - pc.max_depth_offset_m, float(aim_C[2]) + pc.max_depth_offset_m)
     elif getattr(keypoints, "depth_range_m", None) is not None:  # aimed nowhere known: the detector's range
         cands = depth_gate(cands, frame, *keypoints.depth_range_m)
+    elsewhere = 0
+    if pc.max_pick_offset_mm is not None and aim_C is not None and aim_C[2] > 0:
+        near = pick_gate(cands, expect_px, pc.max_pick_offset_mm * 1e-3 * intr.fx / float(aim_C[2]))
+        elsewhere, cands = len(cands) - len(near), near
     view.chosen = choose(cands, expect_px, keypoints.min_score)
     timings["detect_ms"] += (time.perf_counter() - t) * 1e3
     if view.chosen is None:
         view.error = "no node in the image"
         view.quality_reason = "no node detected"
+        if elsewhere:
+            view.quality_reason = view.error = (
+                f"no node within {pc.max_pick_offset_mm:.0f} mm of where the camera was aimed ({elsewhere} farther "
+                "away: other nodes, not chosen; perception.max_pick_offset_mm)")
         return view
     enter(State.LIFT_3D, f"score {view.chosen.score:.2f}")
     t = time.perf_counter()

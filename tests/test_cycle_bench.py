@@ -67,3 +67,17 @@ def test_rows_are_pooled_and_listed(tmp_path):
     assert pooled["reachable"] == sum(f["by_row"]["ground_truth"][s]["reachable"] for s in (3, 4))
     assert {p.name for p in tmp_path.iterdir()} == {"ground_truth-row3.jsonl", "ground_truth-row4.jsonl"}
     assert any(t.title.startswith("cut within tolerance / reachable, per row") for t in result.tables)
+
+
+def test_a_neighbour_cut_does_not_count_for_the_node_aimed_at():
+    from harvest.bench.harvest import _figures, _why
+
+    def row(node, cut, ok=True, outcome="harvested"):
+        return {"node_id": node, "cut_node_id": cut, "reachable": True, "outcome": outcome, "within_tolerance": ok,
+                "perception_ms": 1.0, "pose3d_ms": 1.0, "plan_ms": 1.0, "motion_s": 5.0, "views": 1, "message": "",
+                "cut_error_mm": 1.0, "angle_error_deg": 1.0}
+
+    rows = [row(1, 1), row(2, 1), row(3, 3, ok=False), row(4, None, ok=None, outcome="collision")]
+    f = _figures(rows)
+    assert f["cut_within_tolerance_of_reachable"] == 0.25 and f["neighbour_cuts"] == 1 and f["harvested"] == 3
+    assert _why(rows[0]) == "" and "cut node 1 instead" in _why(rows[1]) and "outside" in _why(rows[2])

@@ -309,7 +309,7 @@ def test_the_aim_check_measures_from_where_the_scan_aimed_not_from_the_last_esti
     from core.transforms import Transform
     from harvest.cycle import View, perceive
 
-    pc = sim_config[0].perception
+    pc = sim_config[0].perception.model_copy(update={"max_pick_offset_mm": None})  # the aim check alone
     X_B_C = Transform(np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]), [0.0, 0.0, 0.0])
     frame, kp, box, _points = make_scene(alpha_up_deg=80.0, out_of_plane_deg=20.0, tilt_deg=0.0)
 
@@ -324,3 +324,29 @@ def test_the_aim_check_measures_from_where_the_scan_aimed_not_from_the_last_esti
     drifted = look(expect_B=N_B, origin_B=far)
     assert not drifted.quality_ok and "from where the camera was aimed" in drifted.quality_reason
     assert look(expect_B=far, origin_B=N_B).quality_ok
+
+
+def test_a_detection_away_from_where_the_camera_was_aimed_is_not_chosen(sim_config):
+    """A view aimed at a node chooses a detection near it or none: a neighbour on the same
+    plant (150-250 mm away) is never chosen in its place (perception.max_pick_offset_mm)."""
+    from test_perception_pose3d import make_scene
+
+    from core.transforms import Transform
+    from harvest.cycle import View, perceive
+
+    pc = sim_config[0].perception
+    assert pc.max_pick_offset_mm is not None
+    X_B_C = Transform(np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]), [0.0, 0.0, 0.0])
+    frame, kp, box, _points = make_scene(alpha_up_deg=80.0, out_of_plane_deg=20.0, tilt_deg=0.0)
+
+    def look(expect_B):
+        return perceive(View("V1", np.zeros(6), Transform.identity(), X_B_C, frame), _Keypoints(kp, box), None, pc,
+                        expect_B=expect_B)
+
+    N_B = look(None).points_B["N"]
+    side = np.array([1.0, 0.0, 0.0])  # across the image (camera +X)
+    near = look(N_B + side * 1e-3 * (pc.max_pick_offset_mm - 30.0))
+    assert near.chosen is not None and near.points_B is not None
+    away = look(N_B + side * 1e-3 * (pc.max_pick_offset_mm + 30.0))
+    assert away.chosen is None and away.points_B is None
+    assert f"no node within {pc.max_pick_offset_mm:.0f} mm of where the camera was aimed" in away.quality_reason

@@ -29,6 +29,7 @@ perception:
   view_offset_deg: 45.0
   max_depth_offset_m: 0.2     # a detection this far off the aimed-at depth is another row's node
   max_aim_offset_mm: 300.0    # an estimated N this far from the aim point is another row's node: never cut
+  max_pick_offset_mm: 80.0    # a detection this far across the image from the aim point is another node: not chosen
 planning:
   robot: ur5e
   cutter: default

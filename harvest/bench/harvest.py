@@ -16,12 +16,13 @@ within the footprint angle of the true peduncle direction. Cut-point error = dis
 the planned cut point (TCP) to the true peduncle segment N..P [mm]; cutter-angle error =
 angle between the blade normal and the true peduncle direction [deg]. Both are measured
 against the true node nearest to the planned N (the node that was cut; the detector may pick
-a neighbour of the node the scan aimed at). Times per harvested node: perception (capture +
+a neighbour of the node the scan aimed at: such a cut does not count for the aimed-at node,
+and the notes count them). Times per harvested node: perception (capture +
 detection), 3D (lift + base frame), planning (cut pose + IK + trajectory + checks), motion
 (the scan move from the previous drop, any second views, and the cut cycle to the drop).
 
 Criteria (on the detector run when there is one, else on the baseline): >= 90 % of the
-reachable nodes harvested with the cut within tolerance; planning + 3D <= 50 ms (median per
+reachable nodes harvested by their own cycle with the cut within tolerance; planning + 3D <= 50 ms (median per
 harvested node; the max is in the notes, wall time on a shared CPU); motion <= 6 s (mean per
 harvested node at UR5e full speed; the max, and the max with one view, are in the notes).
 """
@@ -134,10 +135,23 @@ def _short(text: str, n: int = 90) -> str:
     return text if len(text) <= n else text[: n - 3] + "..."
 
 
+def _why(r: dict) -> str:
+    """Why a node does not count as cut (empty when it does)."""
+    if r["outcome"] != "harvested":
+        return _short(r.get("message", ""))
+    if r.get("cut_node_id") != r["node_id"]:
+        return f"cut node {r.get('cut_node_id')} instead (a neighbour)"
+    return "" if r.get("within_tolerance") else "cut outside the cutter's tolerance"
+
+
 def _figures(rows: list[dict]) -> dict:
     reach = [r for r in rows if r["reachable"]]
     done = [r for r in rows if r["outcome"] == "harvested"]
-    ok = [r for r in reach if r["outcome"] == "harvested" and r.get("within_tolerance")]
+    # a reachable node counts when its own cycle cut it within tolerance; a cycle that cut a
+    # neighbour instead (another node of the plant, perhaps unripe) does not count for it
+    ok = [r for r in reach if r["outcome"] == "harvested" and r.get("within_tolerance")
+          and r.get("cut_node_id") == r["node_id"]]
+    neighbours = [r for r in done if r.get("cut_node_id") != r["node_id"]]
 
     def med(key: str, rs: list) -> float:
         return float(np.median([r[key] for r in rs])) if rs else float("nan")
@@ -149,6 +163,7 @@ def _figures(rows: list[dict]) -> dict:
     return {"nodes": len(rows), "reachable": len(reach), "harvested": len(done),
             "harvested_share": len(done) / max(1, len(rows)),
             "cut_within_tolerance_of_reachable": len(ok) / max(1, len(reach)),
+            "neighbour_cuts": len(neighbours),
             "cut_error_mm_median": med("cut_error_mm", done), "cut_error_mm_max": mx("cut_error_mm", done),
             "angle_error_deg_median": med("angle_error_deg", done), "angle_error_deg_max": mx("angle_error_deg", done),
             "perception_ms_median": med("perception_ms", done), "pose3d_ms_median": med("pose3d_ms", done),
@@ -219,8 +234,9 @@ def run(args) -> BenchResult:
     for r in all_rows[main]:
         per_node.add(r["row_seed"], r["node_id"], r.get("cut_node_id", "-"), r["reachable"], r["outcome"], r.get("cut_error_mm", float("nan")),
                      r.get("angle_error_deg", float("nan")), r.get("within_tolerance", "-"), r["views"],
-                     "" if r["outcome"] == "harvested" else _short(r.get("message", "")))
-    notes = [f"outcomes ({s}): {figures[s]['outcomes']}" for s in sources]
+                     _why(r))
+    notes = [f"outcomes ({s}): {figures[s]['outcomes']}; cycles that cut a neighbour instead of their node: "
+             f"{figures[s]['neighbour_cuts']}" for s in sources]
     notes += [f"planning + 3D per harvested node ({s}): median {figures[s]['plan_plus_3d_ms_median']:.1f} ms, max "
               f"{figures[s]['plan_plus_3d_ms_max']:.1f} ms (wall time on a shared CPU)" for s in sources]
     notes += [f"motion per harvested node ({s}): mean {figures[s]['motion_s_mean']:.2f} s, max "
