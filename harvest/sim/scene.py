@@ -67,6 +67,9 @@ class SceneConfig(ConfigModel):
     """Share of truss-zone leaf nodes that are cut stubs (jittered +-0.2 per greenhouse)."""
     ud_mode: Literal["image80", "fixed3d"] = "image80"
     ud_image_px: float = Field(80.0, gt=0)
+    """``image80``: U and D project this far from N in a 1280x720 image (the paper's rule for
+    its L515 images); other image sizes scale it with their width (640x360: 40 px), so the
+    keypoints sit at the same places on the stem whatever the resolution."""
     ud_fixed_mm: float = Field(30.0, gt=0)
     shadows: bool = True
     pipes: bool = True
@@ -217,7 +220,7 @@ class Greenhouse:
         for node in self.nodes:
             if not self.config.annotates(node.row):
                 continue
-            ann = annotate_node(node, X_W_C, intrinsics, mesh, mode, self.config.ud_image_px,
+            ann = annotate_node(node, X_W_C, intrinsics, mesh, mode, self.config.ud_image_px * intrinsics.width / 1280.0,
                                 self.config.ud_fixed_mm / 1000, viewpoint, node.node_id == target_node_id)
             if ann is not None and ann.extra["distance_m"] <= self.config.annotate_max_distance_m:
                 anns.append(ann)
