@@ -43,7 +43,7 @@ augment:
   hflip: 0.5
 train:
   batch_size: 4
-  iterations: 9000
+  iterations: 11000
   lr: 0.01
   momentum: 0.9
   weight_decay: 0.0001
@@ -57,6 +57,7 @@ train:
   seed: 0
   num_workers: 1
   threads: 2
+  negative_images: true
 inference:
   keep: most_confident
   score_threshold: 0.5

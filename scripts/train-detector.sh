@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Reproduce a detector end to end: render the training and held-out sets, train, evaluate.
-#   bash scripts/train-detector.sh            # light (the shipped model; ~3 h on a 2-core CPU)
+#   bash scripts/train-detector.sh            # light (the shipped model; ~4 h on a 2-core CPU)
 #   bash scripts/train-detector.sh paper      # the paper's ResNet50-FPN (needs a GPU: 30k iterations)
 # Several GPUs: TORCHRUN_GPUS=4 bash scripts/train-detector.sh paper
 # Everything goes under ${WORK:-work/detector}/; nothing is downloaded (ImageNet weights come
@@ -15,6 +15,8 @@ mkdir -p "$WORK"
 [ -f "$WORK/train-a/annotations.json" ] || harvest synth --out "$WORK/train-a" --frames 450 --seed 1000
 [ -f "$WORK/train-b/annotations.json" ] || harvest synth --out "$WORK/train-b" --frames 450 --seed 1001
 [ "$CONFIG" != light ] || [ -f "$WORK/train-c/annotations.json" ] || harvest synth --out "$WORK/train-c" --frames 450 --seed 1002
+[ "$CONFIG" != light ] || [ -f "$WORK/train-d/annotations.json" ] || \
+  harvest synth --out "$WORK/train-d" --frames 450 --seed 1003 --distractor-share 0.5
 [ -f "$WORK/test/annotations.json" ] || harvest synth --out "$WORK/test" --frames 100 --seed 5000
 if [ -n "${TORCHRUN_GPUS:-}" ]; then
   torchrun --nproc-per-node="$TORCHRUN_GPUS" -m harvest.cli train "$CONFIG" \
@@ -22,8 +24,12 @@ if [ -n "${TORCHRUN_GPUS:-}" ]; then
 else
   harvest train "$CONFIG" --data "$WORK/train-a" "$WORK/train-b" --out "$WORK/run-$CONFIG" --half-weights
 fi
-if [ "$CONFIG" = light ]; then  # the shipped model: resumed at 4600 with a longer schedule on a third set
+if [ "$CONFIG" = light ]; then
+  # the shipped model: resumed at 4600 with a longer schedule on a third set, then at 9000
+  # on a fourth set aimed half at leaf nodes, with the node-free frames as hard negatives
   harvest train light-long --data "$WORK/train-a" "$WORK/train-b" "$WORK/train-c" --out "$WORK/run-$CONFIG" --half-weights
+  harvest train light-hard --data "$WORK/train-a" "$WORK/train-b" "$WORK/train-c" "$WORK/train-d" \
+    --out "$WORK/run-$CONFIG" --half-weights
 fi
 harvest evaluate "$WORK/run-$CONFIG" --data "$WORK/test" --keep aimed --out "$WORK/report-$CONFIG"
 echo "weights: $WORK/run-$CONFIG/weights.pt (config beside it); report: $WORK/report-$CONFIG/report.md"
