@@ -445,26 +445,47 @@ class HarvestCycle:
                     else Outcome.LOW_QUALITY), err
         if not best.quality_ok:
             return Outcome.LOW_QUALITY, f"perception not trusted after {len(views)} view(s): {best.quality_reason}"
-        # the best view's joints are where the arm is (or the plan starts from them after moving back)
+        # the plan starts where the arm is; when no cycle from there works and the arm has moved
+        # for other views, it is tried from the poses it looked from before (the scan pose
+        # first), and the arm goes back there before the approach: the cut itself is the same,
+        # only the way into it differs
         q_now = self.cell.arm.joint_positions()
         enter(State.PLAN)
         from harvest.planning.cutpose import NodeKeypoints
         from harvest.planning.errors import CollisionError, JointLimitError, OutOfReachError
 
+        starts = [(q_now, "")]
+        for v in views:
+            if all(np.abs(v.q - q).max() > 1e-3 for q, _ in starts):
+                starts.append((v.q, v.viewpoint))
         t = time.perf_counter()
+        first_error = None
+        plan = None
         try:
             node = NodeKeypoints.from_points(*(best.points_B[k] for k in ("N", "P", "U", "D")))
-            plan = cell.planner.plan(node, q_now, cell.q_drop)
-        except (OutOfReachError, JointLimitError) as exc:
-            timings["plan_ms"] += (time.perf_counter() - t) * 1e3
-            return Outcome.OUT_OF_REACH, str(exc)
-        except CollisionError as exc:
-            timings["plan_ms"] += (time.perf_counter() - t) * 1e3
-            return Outcome.COLLISION, str(exc)
         except PlanningError as exc:
-            timings["plan_ms"] += (time.perf_counter() - t) * 1e3
-            return Outcome.PLANNING_FAILED, str(exc)
+            first_error = exc
+            starts = []
+        start = None
+        for q_start, from_view in starts:
+            try:
+                plan = cell.planner.plan(node, q_start, cell.q_drop)
+                start = (q_start, from_view)
+                break
+            except PlanningError as exc:
+                first_error = first_error or exc
         timings["plan_ms"] += (time.perf_counter() - t) * 1e3
+        if plan is None:
+            exc = first_error
+            if isinstance(exc, (OutOfReachError, JointLimitError)):
+                return Outcome.OUT_OF_REACH, str(exc)
+            if isinstance(exc, CollisionError):
+                return Outcome.COLLISION, str(exc)
+            return Outcome.PLANNING_FAILED, str(exc)
+        q_start, from_view = start
+        if from_view:
+            enter(State.MOVE_TO_SCAN, f"back to the {from_view} view's pose: no cut cycle from here")
+            timings["scan_motion_s"] += self._stream_to("back_to_view", q_start)
         ctx["plan"] = plan
         return self._execute(plan, enter, timings, ctx)
 

@@ -350,3 +350,52 @@ def test_a_detection_away_from_where_the_camera_was_aimed_is_not_chosen(sim_conf
     away = look(N_B + side * 1e-3 * (pc.max_pick_offset_mm + 30.0))
     assert away.chosen is None and away.points_B is None
     assert f"no node within {pc.max_pick_offset_mm:.0f} mm of where the camera was aimed" in away.quality_reason
+
+
+def test_the_cut_is_planned_from_an_earlier_view_when_none_works_from_the_last(sim_config, tmp_path):
+    """After a second view the arm stands elsewhere; when no cut cycle starts there, the
+    cycle plans from the scan pose, moves back to it and cuts from there."""
+    from harvest.planning.errors import CollisionError
+
+    config, base = sim_config
+    config = config.model_copy(update={"perception": config.perception.model_copy(update={"confirm_view": True})})
+    cell = build_cell(config, base, log_path=tmp_path / "cycles.jsonl", keypoint_source="ground_truth", nodes=2)
+    target = cell.targets[HARVESTABLE]
+    real_plan = cell.planner.plan
+    starts = []
+
+    def plan_from_scan_pose_only(node, q_start, q_drop):
+        starts.append(np.array(q_start))
+        if np.abs(np.asarray(q_start) - target.q_scan).max() > 1e-3:
+            raise CollisionError("no cut cycle from this pose (test)")
+        return real_plan(node, q_start, q_drop)
+
+    cell.planner.plan = plan_from_scan_pose_only
+    r = HarvestCycle(cell, None).run([target])[0]
+    assert r.outcome == Outcome.HARVESTED, r.message
+    assert len(r.views) >= 2 and len(starts) >= 2
+    assert np.abs(starts[0] - target.q_scan).max() > 1e-3  # first from where the arm stood
+    assert np.allclose(r.plan.segments[0].q[0], r.views[0].q) and np.allclose(r.views[0].q, target.q_scan, atol=1e-3)
+    back = [t for t in r.transitions if "no cut cycle from here" in t["text"]]
+    assert back and back[0]["state"] == State.MOVE_TO_SCAN.value
+    cell.close()
+
+
+def test_when_no_pose_gives_a_cut_cycle_the_first_reason_is_reported(sim_config, tmp_path):
+    from harvest.planning.errors import CollisionError
+
+    config, base = sim_config
+    config = config.model_copy(update={"perception": config.perception.model_copy(update={"confirm_view": True})})
+    cell = build_cell(config, base, log_path=tmp_path / "cycles.jsonl", keypoint_source="ground_truth", nodes=2)
+    tried = []
+
+    def never(node, q_start, q_drop):
+        tried.append(q_start)
+        raise CollisionError(f"no cut cycle (test, try {len(tried)})")
+
+    cell.planner.plan = never
+    r = HarvestCycle(cell, None).run([cell.targets[HARVESTABLE]])[0]
+    assert r.outcome == Outcome.COLLISION and "try 1" in r.message and len(tried) >= 2
+    states = [t["state"] for t in r.transitions]
+    assert State.APPROACH.value not in states and State.CUT.value not in states
+    cell.close()
