@@ -43,7 +43,7 @@ augment:
   hflip: 0.5
 train:
   batch_size: 4
-  iterations: 11000
+  iterations: 13000
   lr: 0.01
   momentum: 0.9
   weight_decay: 0.0001

@@ -30,8 +30,8 @@ from harvest.commands.evaluate import add_depth_arguments, depth_range
 
 HELP = "detector accuracy on held-out synthetic scenes and light vs paper inference time"
 DEFAULT_WEIGHTS = Path(__file__).resolve().parents[2] / "models" / "detector_light.pt"
-TRAIN_SEEDS_NOTE = ("training sets: harvest synth --seed 1000, 1001, 1002 and 1003 (450 frames each; 1003 with "
-                    "--distractor-share 0.5)")
+TRAIN_SEEDS_NOTE = ("training sets: harvest synth --seed 1000 to 1004 (450 frames each; 1003 and 1004 with "
+                    "--distractor-share 0.5 and 0.3)")
 
 
 def add_arguments(p) -> None:
