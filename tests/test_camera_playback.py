@@ -84,3 +84,9 @@ def test_simulated_camera_renders_from_the_pose_it_is_given():
     assert target, "the target node must be in view"
     n_px = target[0].keypoints_px[1]
     assert abs(n_px[0] - intr.ppx) < 0.1 * intr.width and abs(n_px[1] - intr.ppy) < 0.1 * intr.height
+    # the paper's U/D rule (80 px at 1280x720) lands U and D where it would at full resolution
+    reached = [t for t in cam.last_truth if t.extra["ud_reached"]]
+    assert reached
+    for t in reached:
+        d = np.linalg.norm(t.keypoints_px[[0, 2]] - t.keypoints_px[1], axis=1)
+        assert np.allclose(d, 80.0 * intr.width / 1280, atol=1e-3)

@@ -87,7 +87,7 @@ def test_truth_projects_onto_keypoints_and_angles_match(gh, ud_mode):
                 assert k3[0] @ X_C_W.apply_vector(n.stem_dir) > k3[2] @ X_C_W.apply_vector(n.stem_dir)
                 if ud_mode == "image80" and a.extra["ud_reached"]:
                     d = np.linalg.norm(a.keypoints_px[[0, 2]] - a.keypoints_px[1], axis=1)
-                    assert np.allclose(d, 80.0 * INTR.width / 1280, atol=1e-3)  # 80 px at 1280x720
+                    assert np.allclose(d, 80.0, atol=1e-3)
                 if ud_mode == "fixed3d":
                     assert np.allclose(k3[[0, 2]], X_C_W.apply(np.array(n.ud_fixed(0.03))), atol=1e-9)
                 assert np.allclose(a.extra["stem_dir_C"], X_C_W.apply_vector(n.stem_dir))

@@ -43,7 +43,9 @@ class SimulatedCamera(Camera):
         if not self._started:
             raise CameraError("simulated camera is not started; call start() first")
         X_W_C = self._pose_source()
-        frame, truth = self.greenhouse.render(X_W_C, self._intrinsics, self.noise, self._rng)
+        # the paper's U/D rule is 80 px in a 1280x720 image: the same places at this resolution
+        ud_px = self.greenhouse.config.ud_image_px * self._intrinsics.width / 1280.0
+        frame, truth = self.greenhouse.render(X_W_C, self._intrinsics, self.noise, self._rng, ud_image_px=ud_px)
         self.captures += 1
         self.last_truth = truth
         stamp = self._clock() if self._clock else float(self.captures)

@@ -67,9 +67,9 @@ class SceneConfig(ConfigModel):
     """Share of truss-zone leaf nodes that are cut stubs (jittered +-0.2 per greenhouse)."""
     ud_mode: Literal["image80", "fixed3d"] = "image80"
     ud_image_px: float = Field(80.0, gt=0)
-    """``image80``: U and D project this far from N in a 1280x720 image (the paper's rule for
-    its L515 images); other image sizes scale it with their width (640x360: 40 px), so the
-    keypoints sit at the same places on the stem whatever the resolution."""
+    """``image80``: U and D project this far from N (the paper's rule for its 1280x720 L515
+    images). A camera at another resolution passes its own (``render(..., ud_image_px=)``:
+    the simulated camera at 640x360 uses 40 px), so the keypoints sit at the same places."""
     ud_fixed_mm: float = Field(30.0, gt=0)
     shadows: bool = True
     pipes: bool = True
@@ -201,8 +201,8 @@ class Greenhouse:
     def render_full(self, X_W_C: Transform, intrinsics: CameraIntrinsics, noise: str = "l515",
                     rng: np.random.Generator | None = None, *, ud_mode: str | None = None,
                     viewpoint: str | None = None, target_node_id: int | None = None,
-                    lighting: Lighting | None = None,
-                    timestamp_s: float = 0.0) -> tuple[RGBDFrame, list[NodeAnnotation], RenderOutput]:
+                    lighting: Lighting | None = None, timestamp_s: float = 0.0,
+                    ud_image_px: float | None = None) -> tuple[RGBDFrame, list[NodeAnnotation], RenderOutput]:
         """As :meth:`render`, also returning the exact per-pixel render (ideal depth, labels)."""
         if noise not in NOISE_MODELS:
             raise InputError(f"unknown noise model {noise!r}; use one of {', '.join(NOISE_MODELS)}")
@@ -220,7 +220,7 @@ class Greenhouse:
         for node in self.nodes:
             if not self.config.annotates(node.row):
                 continue
-            ann = annotate_node(node, X_W_C, intrinsics, mesh, mode, self.config.ud_image_px * intrinsics.width / 1280.0,
+            ann = annotate_node(node, X_W_C, intrinsics, mesh, mode, ud_image_px or self.config.ud_image_px,
                                 self.config.ud_fixed_mm / 1000, viewpoint, node.node_id == target_node_id)
             if ann is not None and ann.extra["distance_m"] <= self.config.annotate_max_distance_m:
                 anns.append(ann)
@@ -234,7 +234,8 @@ class Greenhouse:
         rng:   drives lighting, image noise and depth noise (same state -> same frame).
         Keyword options: ``ud_mode`` (``image80``/``fixed3d``, default from the config),
         ``viewpoint`` (label stored on every annotation), ``target_node_id`` (sets
-        ``is_target``), ``lighting``, ``timestamp_s``.
+        ``is_target``), ``lighting``, ``timestamp_s``, ``ud_image_px`` (``image80``'s distance
+        [px] in this image; default from the config, 80 px for 1280x720).
         Depth is Z in the camera frame [m], float32, 0 = no data.
 
         Truth per node (see :mod:`harvest.sim.truth`): N where the peduncle axis meets the
