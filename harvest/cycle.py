@@ -459,30 +459,19 @@ class HarvestCycle:
             if all(np.abs(v.q - q).max() > 1e-3 for q, _ in starts):
                 starts.append((v.q, v.viewpoint))
         t = time.perf_counter()
-        first_error = None
-        plan = None
         try:
             node = NodeKeypoints.from_points(*(best.points_B[k] for k in ("N", "P", "U", "D")))
+            plan, q_start, from_view = _first_plan(cell.planner, node, starts, cell.q_drop)
+        except (OutOfReachError, JointLimitError) as exc:
+            timings["plan_ms"] += (time.perf_counter() - t) * 1e3
+            return Outcome.OUT_OF_REACH, str(exc)
+        except CollisionError as exc:
+            timings["plan_ms"] += (time.perf_counter() - t) * 1e3
+            return Outcome.COLLISION, str(exc)
         except PlanningError as exc:
-            first_error = exc
-            starts = []
-        start = None
-        for q_start, from_view in starts:
-            try:
-                plan = cell.planner.plan(node, q_start, cell.q_drop)
-                start = (q_start, from_view)
-                break
-            except PlanningError as exc:
-                first_error = first_error or exc
-        timings["plan_ms"] += (time.perf_counter() - t) * 1e3
-        if plan is None:
-            exc = first_error
-            if isinstance(exc, (OutOfReachError, JointLimitError)):
-                return Outcome.OUT_OF_REACH, str(exc)
-            if isinstance(exc, CollisionError):
-                return Outcome.COLLISION, str(exc)
+            timings["plan_ms"] += (time.perf_counter() - t) * 1e3
             return Outcome.PLANNING_FAILED, str(exc)
-        q_start, from_view = start
+        timings["plan_ms"] += (time.perf_counter() - t) * 1e3
         if from_view:
             enter(State.MOVE_TO_SCAN, f"back to the {from_view} view's pose: no cut cycle from here")
             timings["scan_motion_s"] += self._stream_to("back_to_view", q_start)
@@ -782,6 +771,19 @@ def plausibility(points_C, X_B_C, pc) -> list[str]:
         if tilt > pc.max_stem_tilt_deg:
             reasons.append(f"stem {tilt:.0f} deg from vertical > {pc.max_stem_tilt_deg:.0f} deg")
     return reasons
+
+
+def _first_plan(planner, node, starts: list, q_drop) -> tuple:
+    """(plan, q_start, view name) for the first of ``starts`` = [(q_start, view name), ...]
+    that a cut cycle can start from; raises the first start's :class:`PlanningError` when
+    none can."""
+    first = None
+    for q_start, name in starts:
+        try:
+            return planner.plan(node, q_start, q_drop), q_start, name
+        except PlanningError as exc:
+            first = first or exc
+    raise first
 
 
 def _scan_aim(first: View, distance_m: float) -> np.ndarray:

@@ -135,22 +135,25 @@ def _short(text: str, n: int = 90) -> str:
     return text if len(text) <= n else text[: n - 3] + "..."
 
 
+def _cut_own_node(r: dict) -> bool:
+    """The node's own cycle cut it within tolerance (a cut of a neighbour instead, another
+    node of the plant and perhaps unripe, does not count for it)."""
+    return r["outcome"] == "harvested" and bool(r.get("within_tolerance")) and r.get("cut_node_id") == r["node_id"]
+
+
 def _why(r: dict) -> str:
     """Why a node does not count as cut (empty when it does)."""
     if r["outcome"] != "harvested":
         return _short(r.get("message", ""))
     if r.get("cut_node_id") != r["node_id"]:
         return f"cut node {r.get('cut_node_id')} instead (a neighbour)"
-    return "" if r.get("within_tolerance") else "cut outside the cutter's tolerance"
+    return "" if _cut_own_node(r) else "cut outside the cutter's tolerance"
 
 
 def _figures(rows: list[dict]) -> dict:
     reach = [r for r in rows if r["reachable"]]
     done = [r for r in rows if r["outcome"] == "harvested"]
-    # a reachable node counts when its own cycle cut it within tolerance; a cycle that cut a
-    # neighbour instead (another node of the plant, perhaps unripe) does not count for it
-    ok = [r for r in reach if r["outcome"] == "harvested" and r.get("within_tolerance")
-          and r.get("cut_node_id") == r["node_id"]]
+    ok = [r for r in reach if _cut_own_node(r)]
     neighbours = [r for r in done if r.get("cut_node_id") != r["node_id"]]
 
     def med(key: str, rs: list) -> float:
