@@ -427,10 +427,10 @@ def make_arm(section: ArmSection):
         from harvest.arm.simulated import SimulatedArm
 
         return SimulatedArm(section.model, realtime=section.realtime)
-    from harvest.arm.ur_rtde_arm import URRTDEArm
+    from harvest.arm.isolated import IsolatedURArm  # the ur_rtde client in its own process
 
-    return URRTDEArm(section.host, section.model, stall_timeout_s=section.stall_timeout_s,
-                     stream_watchdog_hz=section.stream_watchdog_hz)
+    return IsolatedURArm(section.host, section.model, stall_timeout_s=section.stall_timeout_s,
+                         stream_watchdog_hz=section.stream_watchdog_hz)
 
 
 def make_camera(config: CellConfig, base: Path, world, arm, robot):

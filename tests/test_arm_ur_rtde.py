@@ -1,13 +1,16 @@
-"""URRTDEArm with the REAL ur_rtde 1.6.5 client against the loopback emulator (no mocks).
+"""The UR arm with the REAL ur_rtde 1.6.5 client against the loopback emulator (no mocks).
 
-Every test gets its own emulator process on its own 127.x.y.z address, so tests never
-collide and can run side by side; fixtures disconnect the client before stopping it.
+The arm is :class:`IsolatedURArm`, what cells use: :class:`URRTDEArm` in a child process,
+so a crash of the client library becomes a ConnectionLost here. Every test gets its own
+emulator process on its own 127.x.y.z address, so tests never collide and can run side by
+side; fixtures disconnect the client before stopping it.
 """
 
 from __future__ import annotations
 
 import itertools
 import os
+import signal
 import threading
 import time
 
@@ -24,9 +27,9 @@ from harvest.arm import (
     ProtectiveStop,
     SafetyState,
 )
+from harvest.arm.isolated import IsolatedURArm
 from harvest.arm.realtime import realtime_permitted
 from harvest.arm.trajectory import ruckig_samples
-from harvest.arm.ur_rtde_arm import URRTDEArm
 from harvest.ur_emulator.process import EmulatorProcess
 
 pytestmark = pytest.mark.network
@@ -51,20 +54,23 @@ def emulator():
 
 @pytest.fixture
 def arm(emulator):
-    a = URRTDEArm(emulator.host, rt_priority=RT)
+    a = IsolatedURArm(emulator.host, rt_priority=RT)
     a.connect()
     yield a
     a.disconnect()
 
 
 def test_not_connected_and_unreachable():
-    a = URRTDEArm(_address(), connect_timeout_s=0.3)
+    a = IsolatedURArm(_address(), connect_timeout_s=0.3)
     with pytest.raises(NotConnected):
         a.joint_positions()
     with pytest.raises(NotConnected):
         a.move_j(Q0)
     with pytest.raises(ConnectionLost, match="cannot connect"):
         a.connect()  # nothing listens there
+    assert not a.connected
+    a.disconnect()
+    assert a.client_pid is None
 
 
 def test_connect_read_move_j_move_l_and_limits(arm, emulator):
@@ -215,3 +221,38 @@ def test_fault_during_move_j_and_connect_refusals(arm, emulator):
     emulator.ask("brake release")
     arm.connect()
     assert arm.status().ready
+
+
+def test_client_crash_mid_stream_is_connection_lost_and_robot_stops(arm, emulator):
+    """What ur_rtde 1.6.5 sometimes does when the controller drops the link mid-stream:
+    the client process dies (here: SIGSEGV on purpose). This process carries on."""
+    pid = arm.client_pid
+    exc, latency = _stream_with_fault(arm, emulator, lambda: os.kill(pid, signal.SIGSEGV))
+    assert isinstance(exc, ConnectionLost), repr(exc)
+    assert "client process ended (killed by SIGSEGV)" in str(exc) and "call connect() again" in str(exc)
+    assert latency < 0.05, f"error raised {latency * 1e3:.1f} ms after the crash"
+    time.sleep(0.1)  # the stream watchdog (50 Hz) stops the robot
+    assert not emulator.moving
+    assert not arm.connected
+    with pytest.raises(NotConnected):
+        arm.joint_positions()
+    arm.connect()  # a fresh client process
+    assert arm.client_pid not in (None, pid)
+    arm.move_j(Q0 + 0.05)
+    np.testing.assert_allclose(arm.joint_positions(), Q0 + 0.05, atol=1e-3)
+
+
+def test_ctrl_c_during_a_move_interrupts_the_call_and_the_arm_can_stop(arm, emulator):
+    """A Ctrl-C reaches this process; the move in the client ends as it would in-process."""
+    far = Q0 + np.array([1.0, 0.0, 0.0, 0.0, 0.0, 1.0])
+    timer = threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT))
+    timer.start()
+    t0 = time.monotonic()
+    with pytest.raises(KeyboardInterrupt):
+        arm.move_j(far, speed=0.5, acc=1.0)
+    assert time.monotonic() - t0 < 1.0  # interrupted, not after the 2 s move
+    arm.stop()
+    assert not emulator.moving
+    assert arm.connected
+    q = arm.joint_positions()
+    assert 0.0 < q[0] - Q0[0] < 1.0  # it had moved part of the way

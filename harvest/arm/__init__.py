@@ -1,7 +1,9 @@
 """Arm control: one small interface (:class:`Arm`), two implementations.
 
 * :class:`harvest.arm.ur_rtde_arm.URRTDEArm`: a UR e-Series controller through ``ur_rtde``
-  (also the loopback emulator, ``harvest ur-emulator``);
+  (also the loopback emulator, ``harvest ur-emulator``); cells run it through
+  :class:`harvest.arm.isolated.IsolatedURArm`, in a child process, so a crash of the
+  client library is a lost connection, not a crashed harvest run;
 * :class:`harvest.arm.simulated.SimulatedArm`: in-process, with injectable faults.
 """
 

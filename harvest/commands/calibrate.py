@@ -168,14 +168,16 @@ def _collect_real(args, board, poses_cfg) -> int:
     from core.errors import DependencyError
 
     try:
-        from harvest.arm.ur_rtde_arm import URRTDEArm  # written by the arm engineer
+        import rtde_control  # noqa: F401  (the client the arm runs in its own process)
+
+        from harvest.arm.isolated import IsolatedURArm
     except ImportError as exc:
         raise DependencyError(f"the real-UR arm driver is not available ({exc}); use --sim") from None
     from core.transforms import Transform
     from harvest.camera.realsense import RealSenseCamera
 
     # calibrate against the flange: zero TCP offset on the controller while collecting
-    arm = URRTDEArm(args.robot_ip, tcp_offset=Transform())
+    arm = IsolatedURArm(args.robot_ip, tcp_offset=Transform())
     arm.connect()
     cam = RealSenseCamera(serial=args.camera_serial)
     cam.start()

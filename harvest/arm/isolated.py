@@ -1,0 +1,264 @@
+"""``IsolatedURArm``: :class:`URRTDEArm` in a child process of its own.
+
+Why: ``ur_rtde`` 1.6.5 reconnects by itself when a send fails on a socket the controller
+has closed, from the sending thread and from its receive thread at once, and that can
+crash the whole process with a segmentation fault (seen here about once in ten
+connection drops in the middle of a servoJ stream). :class:`URRTDEArm` checks the
+connection before every send, which narrows the window but cannot close it. So the
+client runs in a child process: if it crashes, this process raises
+:class:`ConnectionLost` with the child's exit status, its cycle log stays intact, and the
+controller's RTDE watchdog (always armed) stops the robot, as on any lost link.
+
+Every :class:`Arm` call is forwarded over a pipe and answered with its value or its
+error (the same error classes, the same messages). A Ctrl-C in this process is passed on
+to the child as an interrupt of the call in progress, so it ends there as it would
+in-process; the caller then stops the arm as usual. The child exits when this process
+goes away (its pipe closes). ``connect()`` starts a fresh child when the old one has died.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import signal
+import threading
+
+from core.transforms import Transform
+from harvest.arm.interface import Arm, ArmError, ArmStatus, ConnectionLost, JointLimits, NotConnected, StreamReport
+
+START_TIMEOUT_S = 60.0  # importing the client and the robot model in a fresh interpreter
+INTERRUPT_GRACE_S = 5.0  # after a Ctrl-C, how long the child may take to end its call before it is killed
+
+
+def _signal_name(code: int | None) -> str:
+    if code is None:
+        return "still running"
+    if code < 0:
+        try:
+            return f"killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"killed by signal {-code}"
+    return f"exit status {code}"
+
+
+def _serve(conn, host: str, model: str, kwargs: dict) -> None:
+    """The child: build the arm, answer calls until told to exit or the parent goes away."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # a terminal's Ctrl-C reaches the parent, which relays it
+
+    busy = False
+
+    def interrupted(_signum, _frame):
+        if busy:  # only a call in progress is interrupted; a late relay is dropped
+            raise KeyboardInterrupt
+
+    signal.signal(signal.SIGUSR1, interrupted)
+    try:
+        from harvest.arm.ur_rtde_arm import URRTDEArm
+
+        arm = URRTDEArm(host, model, **kwargs)
+    except BaseException as exc:  # noqa: BLE001 - reported to the parent, which raises it
+        conn.send(("err", exc))
+        os._exit(1)
+    conn.send(("ok", None))
+    while True:
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError, KeyboardInterrupt):
+            msg = ("exit",)
+        if msg[0] == "exit":
+            try:
+                arm.disconnect()
+            except BaseException:  # noqa: BLE001 - leaving anyway; the watchdog stops the robot
+                pass
+            conn.close()
+            # no interpreter shutdown: the destructors of ur_rtde objects can abort on broken sockets
+            os._exit(0)
+        _, name, args, kw = msg
+        try:
+            busy = True
+            attr = getattr(arm, name)
+            reply = ("ok", attr(*args, **kw) if callable(attr) else attr)
+        except BaseException as exc:  # noqa: BLE001 - every error goes back to the caller
+            reply = ("err", exc)
+        finally:
+            busy = False
+        try:
+            conn.send(reply)
+        except Exception as exc:  # noqa: BLE001 - an unpicklable value or error
+            conn.send(("err", ArmError(f"{name}: the ur_rtde client process could not return its answer "
+                                       f"({type(exc).__name__}: {exc}); {reply[1]!r}")))
+
+
+class IsolatedURArm(Arm):
+    """A UR e-Series arm through ``ur_rtde``, the client in its own process.
+
+    Takes the arguments of :class:`harvest.arm.ur_rtde_arm.URRTDEArm`; behaves as it does
+    (same methods, values and errors), and turns a crash of the client into
+    :class:`ConnectionLost`.
+    """
+
+    def __init__(self, host: str, model: str = "ur5e", **kwargs) -> None:
+        from harvest.robot import RobotModel
+
+        self.host = host
+        self.model = RobotModel.load(model)
+        self._model_name = model
+        self._kwargs = dict(kwargs)
+        self.cutter_output = int(kwargs.get("cutter_output", 0))
+        self._proc = None
+        self._conn = None
+        self._lock = threading.RLock()
+
+    # ------------------------------------------------------------------ the child process
+    @property
+    def client_pid(self) -> int | None:
+        """Process id of the ur_rtde client (None before ``connect()``)."""
+        return self._proc.pid if self._proc is not None and self._proc.is_alive() else None
+
+    def _start(self) -> None:
+        self._reap()
+        ctx = mp.get_context("spawn")  # never fork a process with threads
+        parent, child = ctx.Pipe()
+        proc = ctx.Process(target=_serve, args=(child, self.host, self._model_name, self._kwargs), daemon=True,
+                           name=f"ur_rtde-client-{self.host}")
+        proc.start()
+        child.close()
+        if not parent.poll(START_TIMEOUT_S):
+            proc.kill()
+            raise ConnectionLost(f"the ur_rtde client process for {self.host} did not start within "
+                                 f"{START_TIMEOUT_S:g} s")
+        try:
+            kind, value = parent.recv()
+        except EOFError:
+            proc.join(1.0)
+            raise ConnectionLost(f"the ur_rtde client process for {self.host} ended while starting "
+                                 f"({_signal_name(proc.exitcode)})") from None
+        if kind == "err":
+            proc.join(1.0)
+            raise value
+        self._proc, self._conn = proc, parent
+
+    def _reap(self) -> None:
+        if self._proc is None:
+            return
+        if self._proc.is_alive():
+            try:
+                self._conn.send(("exit",))
+            except OSError:
+                pass
+            self._proc.join(5.0)
+            if self._proc.is_alive():
+                self._proc.kill()
+                self._proc.join(1.0)
+        self._conn.close()
+        self._proc = self._conn = None
+
+    def _died(self, action: str) -> ConnectionLost:
+        self._proc.join(1.0)
+        how = _signal_name(self._proc.exitcode)
+        self._conn.close()
+        self._proc = self._conn = None
+        return ConnectionLost(f"{action}: the ur_rtde client process ended ({how}); the controller's watchdog "
+                              "stops the robot; call connect() again")
+
+    def _remote(self, name: str, *args, **kw):
+        with self._lock:
+            if self._proc is None:
+                raise NotConnected(f"{name}: the arm is not connected; call connect() first")
+            try:
+                self._conn.send(("call", name, args, kw))
+            except OSError:
+                raise self._died(name) from None
+            interrupted = False
+            while True:
+                try:
+                    if interrupted and not self._conn.poll(INTERRUPT_GRACE_S):
+                        self._proc.kill()
+                        raise self._died(name)
+                    kind, value = self._conn.recv()
+                    break
+                except EOFError:
+                    raise self._died(name) from None
+                except KeyboardInterrupt:
+                    # end the call in the child as a Ctrl-C would end it in-process, then re-raise here
+                    interrupted = True
+                    if self._proc.is_alive():
+                        os.kill(self._proc.pid, signal.SIGUSR1)
+            if kind == "err":
+                raise value
+            if interrupted:
+                raise KeyboardInterrupt
+            return value
+
+    # ------------------------------------------------------------------ Arm
+    def connect(self) -> None:
+        with self._lock:
+            if self._proc is None or not self._proc.is_alive():
+                self._start()
+            self._remote("connect")
+
+    def reconnect(self) -> None:
+        self.connect()
+
+    def disconnect(self) -> None:
+        with self._lock:
+            if self._proc is not None and self._proc.is_alive():
+                try:
+                    self._remote("disconnect")
+                except ArmError:
+                    pass
+            if self._proc is not None:
+                self._reap()
+
+    @property
+    def connected(self) -> bool:
+        with self._lock:
+            if self._proc is None or not self._proc.is_alive():
+                return False
+            try:
+                return bool(self._remote("connected"))
+            except ArmError:
+                return False
+
+    @property
+    def limits(self) -> JointLimits:
+        return self.model.joint_limits
+
+    @property
+    def missed_deadlines_total(self) -> int:
+        return int(self._remote("missed_deadlines_total"))
+
+    @property
+    def cycles_total(self) -> int:
+        return int(self._remote("cycles_total"))
+
+    def status(self) -> ArmStatus:
+        return self._remote("status")
+
+    def joint_positions(self):
+        return self._remote("joint_positions")
+
+    def tcp_pose(self) -> Transform:
+        return self._remote("tcp_pose")
+
+    def move_j(self, q, speed: float = 1.05, acc: float = 1.4) -> None:
+        self._remote("move_j", q, speed, acc)
+
+    def move_l(self, X_B_T: Transform, speed: float = 0.25, acc: float = 1.2) -> None:
+        self._remote("move_l", X_B_T, speed, acc)
+
+    def stream_joint_trajectory(self, samples, dt: float = 0.002, lookahead_time: float = 0.1,
+                                gain: float = 300.0) -> StreamReport:
+        return self._remote("stream_joint_trajectory", samples, dt, lookahead_time, gain)
+
+    def stop(self) -> None:
+        self._remote("stop")
+
+    def set_cutter(self, closed: bool) -> None:
+        self._remote("set_cutter", closed)
+
+    def freedrive(self, on: bool) -> None:
+        self._remote("freedrive", on)
+
+    def recover_protective_stop(self) -> None:
+        self._remote("recover_protective_stop")
