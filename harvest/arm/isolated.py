@@ -18,10 +18,13 @@ goes away (its pipe closes). ``connect()`` starts a fresh child when the old one
 
 from __future__ import annotations
 
-import multiprocessing as mp
 import os
 import signal
+import socket
+import subprocess
+import sys
 import threading
+from multiprocessing.connection import Connection
 
 from core.transforms import Transform
 from harvest.arm.interface import Arm, ArmError, ArmStatus, ConnectionLost, JointLimits, NotConnected, StreamReport
@@ -41,9 +44,19 @@ def _signal_name(code: int | None) -> str:
     return f"exit status {code}"
 
 
-def _serve(conn, host: str, model: str, kwargs: dict) -> None:
+def _wait(proc: subprocess.Popen, timeout: float) -> int | None:
+    """The exit status of ``proc`` once it has ended within ``timeout`` s, else None."""
+    try:
+        return proc.wait(timeout)
+    except subprocess.TimeoutExpired:
+        return None
+
+
+def _serve(fd: int) -> None:
     """The child: build the arm, answer calls until told to exit or the parent goes away."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # a terminal's Ctrl-C reaches the parent, which relays it
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to relay
+    conn = Connection(fd)
+    host, model, kwargs = conn.recv()
 
     busy = False
 
@@ -113,49 +126,58 @@ class IsolatedURArm(Arm):
     @property
     def client_pid(self) -> int | None:
         """Process id of the ur_rtde client (None before ``connect()``)."""
-        return self._proc.pid if self._proc is not None and self._proc.is_alive() else None
+        return self._proc.pid if self._alive() else None
+
+    def _alive(self) -> bool:
+        return self._proc is not None and self._proc.poll() is None
 
     def _start(self) -> None:
         self._reap()
-        ctx = mp.get_context("spawn")  # never fork a process with threads
-        parent, child = ctx.Pipe()
-        proc = ctx.Process(target=_serve, args=(child, self.host, self._model_name, self._kwargs), daemon=True,
-                           name=f"ur_rtde-client-{self.host}")
-        proc.start()
-        child.close()
-        if not parent.poll(START_TIMEOUT_S):
+        # a fresh interpreter (never a fork of a process with threads), started with -m so that
+        # the caller's __main__ is not imported again; its own session, so a terminal's Ctrl-C
+        # reaches only this process, which relays it
+        ours, theirs = socket.socketpair()
+        try:
+            proc = subprocess.Popen([sys.executable, "-m", "harvest.arm.isolated", str(theirs.fileno())],
+                                    pass_fds=(theirs.fileno(),), stdin=subprocess.DEVNULL, start_new_session=True)
+        finally:
+            theirs.close()
+        conn = Connection(ours.detach())
+        conn.send((self.host, self._model_name, self._kwargs))
+        if not conn.poll(START_TIMEOUT_S):
             proc.kill()
+            proc.wait()
+            conn.close()
             raise ConnectionLost(f"the ur_rtde client process for {self.host} did not start within "
                                  f"{START_TIMEOUT_S:g} s")
         try:
-            kind, value = parent.recv()
+            kind, value = conn.recv()
         except EOFError:
-            proc.join(1.0)
+            conn.close()
             raise ConnectionLost(f"the ur_rtde client process for {self.host} ended while starting "
-                                 f"({_signal_name(proc.exitcode)})") from None
+                                 f"({_signal_name(_wait(proc, 1.0))})") from None
         if kind == "err":
-            proc.join(1.0)
+            conn.close()
+            _wait(proc, 1.0)
             raise value
-        self._proc, self._conn = proc, parent
+        self._proc, self._conn = proc, conn
 
     def _reap(self) -> None:
         if self._proc is None:
             return
-        if self._proc.is_alive():
+        if self._alive():
             try:
                 self._conn.send(("exit",))
             except OSError:
                 pass
-            self._proc.join(5.0)
-            if self._proc.is_alive():
+            if _wait(self._proc, 5.0) is None:
                 self._proc.kill()
-                self._proc.join(1.0)
+                _wait(self._proc, 1.0)
         self._conn.close()
         self._proc = self._conn = None
 
     def _died(self, action: str) -> ConnectionLost:
-        self._proc.join(1.0)
-        how = _signal_name(self._proc.exitcode)
+        how = _signal_name(_wait(self._proc, 1.0))
         self._conn.close()
         self._proc = self._conn = None
         return ConnectionLost(f"{action}: the ur_rtde client process ended ({how}); the controller's watchdog "
@@ -182,8 +204,8 @@ class IsolatedURArm(Arm):
                 except KeyboardInterrupt:
                     # end the call in the child as a Ctrl-C would end it in-process, then re-raise here
                     interrupted = True
-                    if self._proc.is_alive():
-                        os.kill(self._proc.pid, signal.SIGUSR1)
+                    if self._alive():
+                        self._proc.send_signal(signal.SIGUSR1)
             if kind == "err":
                 raise value
             if interrupted:
@@ -193,7 +215,7 @@ class IsolatedURArm(Arm):
     # ------------------------------------------------------------------ Arm
     def connect(self) -> None:
         with self._lock:
-            if self._proc is None or not self._proc.is_alive():
+            if not self._alive():
                 self._start()
             self._remote("connect")
 
@@ -202,7 +224,7 @@ class IsolatedURArm(Arm):
 
     def disconnect(self) -> None:
         with self._lock:
-            if self._proc is not None and self._proc.is_alive():
+            if self._alive():
                 try:
                     self._remote("disconnect")
                 except ArmError:
@@ -213,7 +235,7 @@ class IsolatedURArm(Arm):
     @property
     def connected(self) -> bool:
         with self._lock:
-            if self._proc is None or not self._proc.is_alive():
+            if not self._alive():
                 return False
             try:
                 return bool(self._remote("connected"))
@@ -262,3 +284,7 @@ class IsolatedURArm(Arm):
 
     def recover_protective_stop(self) -> None:
         self._remote("recover_protective_stop")
+
+
+if __name__ == "__main__":  # the client process: python -m harvest.arm.isolated FD
+    _serve(int(sys.argv[1]))

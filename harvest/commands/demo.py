@@ -15,6 +15,9 @@ the cycle log and every capture (a dataset folder for `harvest dry-run`) into --
 
 Keypoints: --keypoints auto (default) uses the shipped detector weights (models/detector_light.pt)
 when they exist, else the simulator's ground-truth keypoints (says so).
+
+Exit status: 0 when every cycle ran (whatever its outcome), 3 when the run was aborted by an
+arm fault or the camera (the message says why), 130 Ctrl-C (the arm is stopped first).
 """
 
 
@@ -59,7 +62,7 @@ def run(args) -> int:
           f"{' + emulator on ' + config.arm.host if config.arm.start_emulator else ''}), keypoints {source}")
     cell = build_cell(config, base, log_path=out / "cycles.jsonl", keypoint_source=source, weights=args.weights,
                       nodes=args.nodes)
-    aborted = ""
+    aborted, code = "", 0
     try:
         with CycleLog(cell.log_path) as log:
             cycle = HarvestCycle(cell, log, Progress(), keep_frames=True)
@@ -67,6 +70,7 @@ def run(args) -> int:
                 results = cycle.run()
             except CycleAborted as exc:
                 results, aborted = cycle.results, str(exc)
+                code = 130 if exc.outcome.value == "interrupted" else 3
                 print(f"run aborted: {exc}")
         s = summarize(results)
         summary = {"cell": config.name, "arm": config.arm.kind, "keypoints": source, **s}
@@ -92,7 +96,7 @@ def run(args) -> int:
     print(f"report: {report}\ncycle log: {cell.log_path}\ncaptures: {out / 'captures'} "
           f"(try: harvest dry-run {out / 'captures'} --calibration {_resolve(config.calibration.file, base)} "
           "--keypoints annotations)")
-    return 3 if aborted else 0
+    return code
 
 
 def _against_truth(cell, results) -> dict:
