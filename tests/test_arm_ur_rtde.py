@@ -230,7 +230,8 @@ def test_client_crash_mid_stream_is_connection_lost_and_robot_stops(arm, emulato
     exc, latency = _stream_with_fault(arm, emulator, lambda: os.kill(pid, signal.SIGSEGV))
     assert isinstance(exc, ConnectionLost), repr(exc)
     assert "client process ended (killed by SIGSEGV)" in str(exc) and "call connect() again" in str(exc)
-    assert latency < 0.05, f"error raised {latency * 1e3:.1f} ms after the crash"
+    # the socket closes when the process has ended (after a core dump, where those are enabled)
+    assert latency < 0.5, f"error raised {latency * 1e3:.1f} ms after the crash"
     time.sleep(0.1)  # the stream watchdog (50 Hz) stops the robot
     assert not emulator.moving
     assert not arm.connected
