@@ -257,3 +257,26 @@ def test_ctrl_c_during_a_move_interrupts_the_call_and_the_arm_can_stop(arm, emul
     assert arm.connected
     q = arm.joint_positions()
     assert 0.0 < q[0] - Q0[0] < 1.0  # it had moved part of the way
+
+
+def test_client_process_does_not_rerun_the_callers_script(tmp_path):
+    """A user's script without a ``__main__`` guard runs once: the client is started with
+    ``python -m``, not by re-importing the caller's main module."""
+    import subprocess
+    import sys
+
+    script = tmp_path / "no_guard.py"
+    script.write_text(
+        "from harvest.arm.isolated import IsolatedURArm\n"
+        "from harvest.arm.interface import ConnectionLost\n"
+        "print('script ran', flush=True)\n"
+        f"arm = IsolatedURArm({_address()!r}, connect_timeout_s=0.3)\n"
+        "try:\n"
+        "    arm.connect()\n"
+        "except ConnectionLost as exc:\n"
+        "    print('refused:', exc, flush=True)\n"
+        "arm.disconnect()\n")
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.count("script ran") == 1, out.stdout
+    assert "refused: cannot connect" in out.stdout
