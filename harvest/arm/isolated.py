@@ -9,11 +9,11 @@ client runs in a child process: if it crashes, this process raises
 :class:`ConnectionLost` with the child's exit status, its cycle log stays intact, and the
 controller's RTDE watchdog (always armed) stops the robot, as on any lost link.
 
-Every :class:`Arm` call is forwarded over a pipe and answered with its value or its
+Every :class:`Arm` call is forwarded over a socket pair and answered with its value or its
 error (the same error classes, the same messages). A Ctrl-C in this process is passed on
 to the child as an interrupt of the call in progress, so it ends there as it would
 in-process; the caller then stops the arm as usual. The child exits when this process
-goes away (its pipe closes). ``connect()`` starts a fresh child when the old one has died.
+goes away (its socket closes). ``connect()`` starts a fresh child when the old one has died.
 """
 
 from __future__ import annotations
@@ -229,8 +229,7 @@ class IsolatedURArm(Arm):
                     self._remote("disconnect")
                 except ArmError:
                     pass
-            if self._proc is not None:
-                self._reap()
+            self._reap()
 
     @property
     def connected(self) -> bool:

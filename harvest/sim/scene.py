@@ -220,7 +220,8 @@ class Greenhouse:
         for node in self.nodes:
             if not self.config.annotates(node.row):
                 continue
-            ann = annotate_node(node, X_W_C, intrinsics, mesh, mode, ud_image_px or self.config.ud_image_px,
+            ann = annotate_node(node, X_W_C, intrinsics, mesh, mode,
+                                self.config.ud_image_px if ud_image_px is None else ud_image_px,
                                 self.config.ud_fixed_mm / 1000, viewpoint, node.node_id == target_node_id)
             if ann is not None and ann.extra["distance_m"] <= self.config.annotate_max_distance_m:
                 anns.append(ann)
