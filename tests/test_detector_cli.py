@@ -66,4 +66,10 @@ def test_bench_detector_quick_judges_each_selection(testset, tmp_path, capsys):
     assert any(k.startswith("leaf-node detections") and "aimed, depth range, 2 frames" in k for k in passed)
     t = figures["figures"]["timing_ms"]
     assert t["paper_over_light"] > 1.0  # ResNet50-FPN at 800 px is slower than the light model
-    assert "Selections" in capsys.readouterr().out
+    # the shipped test-time flip is measured against one pass of the same weights
+    flip = figures["figures"]["flip_vs_one_pass"]
+    assert set(flip) == {"flip (shipped)", "one pass"}
+    assert flip["flip (shipped)"]["ap50"] == figures["figures"]["evaluation"]["overall"]["detection"]["0.5"]["ap_all_point"]
+    assert t["light_one_pass"]["n"] == t["light"]["n"]  # timed on the same images
+    out = capsys.readouterr().out
+    assert "Selections" in out and "Test-time flip against one pass" in out

@@ -120,3 +120,54 @@ def test_a_bad_depth_range_in_the_config_is_refused(tmp_path):
     bad.write_text(text.replace("depth_range_m: [0.3, 0.9]", "depth_range_m: [0.9, 0.3]"))
     with pytest.raises(ConfigError, match=r"depth_range_m must be \[near, far\]"):
         load_detector_config(bad)
+
+
+def test_flip_merge_averages_matched_pairs_and_halves_lone_detections():
+    from core.errors import InputError
+    from perception.detector.detection import Detection, merge_flipped
+
+    def det(x, score, kscore=1.0):
+        kp = np.array([[x, 60, kscore], [x, 100, kscore], [x, 140, kscore], [x + 30, 100, kscore]], float)
+        return Detection(np.array([x - 10, 50, x + 40, 150]), score, kp)
+
+    a, lone = det(100, 0.9), det(600, 0.8)
+    b, other = det(104, 0.7, 3.0), det(1000, 0.6)  # b overlaps a (IoU 0.85); other overlaps nothing
+    merged = merge_flipped([a, lone], [other, b])
+    assert [round(d.score, 6) for d in merged] == [0.8, 0.4, 0.3]  # (0.9 + 0.7) / 2, then the halves
+    pair = merged[0]
+    assert np.allclose(pair.box, [92, 50, 142, 150]) and np.allclose(pair.keypoints[:, 0], [102, 102, 102, 132])
+    assert np.allclose(pair.keypoints[:, 2], 2.0)  # keypoint scores are averaged too
+    assert np.allclose(merged[1].box, lone.box) and np.allclose(merged[2].box, other.box)
+    # max keeps the better score of a pair and the whole score of a lone detection
+    assert [round(d.score, 6) for d in merge_flipped([a, lone], [other, b], "max")] == [0.9, 0.8, 0.6]
+    # a partner can be used only once; below the IoU it is no partner
+    assert len(merge_flipped([a, det(101, 0.85)], [b])) == 2
+    assert len(merge_flipped([a], [det(140, 0.7)])) == 2
+    with pytest.raises(InputError, match="flip merge mode"):
+        merge_flipped([a], [b], "median")
+
+
+def test_flip_test_finds_the_same_nodes_and_is_mirror_symmetric(frame):
+    det = Detector.load(SHIPPED)
+    assert det.config.inference.flip_test  # the shipped setting
+    single, flipped = det.with_inference(flip_test=False), det.with_inference(flip_test=True)
+    assert single.model is det.model and not single.config.inference.flip_test
+    img = frame.load_color()
+    w = img.shape[1]
+    one = single.detect(img, score_threshold=0.5, keep="all")
+    two = flipped.detect(img, score_threshold=0.5, keep="all")
+    assert one and two
+    # the confident nodes of one pass are found with the flip too, at about the same keypoints
+    from perception.detector.detection import _iou
+
+    for d in one[:3]:
+        best = max(two, key=lambda t: _iou(d.box, t.box))
+        assert _iou(d.box, best.box) > 0.7
+        assert np.abs(best.keypoints_px - d.keypoints_px).max() < 0.1 * d.diagonal_px
+    # the mirrored image gives the mirrored detections: both passes are merged the same way
+    mirror = flipped.detect(np.ascontiguousarray(img[:, ::-1]), score_threshold=0.5, keep="all")
+    top, mtop = two[0], mirror[0]
+    assert mtop.score == pytest.approx(top.score, abs=1e-4)
+    assert np.allclose([w - mtop.box[2], mtop.box[1], w - mtop.box[0], mtop.box[3]], top.box, atol=0.5)
+    assert np.allclose(w - mtop.keypoints_px[:, 0], top.keypoints_px[:, 0], atol=0.5)
+    assert np.allclose(mtop.keypoints_px[:, 1], top.keypoints_px[:, 1], atol=0.5)

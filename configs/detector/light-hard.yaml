@@ -53,3 +53,4 @@ inference:
   keep: most_confident
   score_threshold: 0.5
   depth_range_m: [0.3, 0.9]  # with depth: keep nodes whose N is 0.3-0.9 m away (the paper worked at 50-80 cm; section 4.2: ignore the rows behind)
+  flip_test: true  # also run the mirrored image and merge (twice the time): AP@0.5 0.736 -> 0.798 on the test set (models/README.md)

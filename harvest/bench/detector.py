@@ -16,6 +16,10 @@ test set of 100 frames has only about 7, too few to tell 2 %).
 Timing: median inference per 1280x720 image of the light model (shipped weights) and of
 ``paper`` (ResNet50-FPN, random weights, detections capped at 5 since random weights
 let every proposal through) in the same run, on the same images.
+
+Where the light configuration runs the test-time flip (``inference.flip_test``, as shipped),
+the same weights are also evaluated and timed in one pass in the same run: what the flip
+buys and what it costs.
 """
 
 from __future__ import annotations
@@ -116,12 +120,18 @@ def run(args) -> BenchResult:
     result, _ = evaluate_detector(light, ds, args.report, keep=args.keep, progress=False,
                                   depth_range_m=depth_range(args))
     rng = result["meta"]["depth_range_m"]
+    one = light.with_inference(flip_test=False) if light.config.inference.flip_test else None
+    result_one = None
+    if one is not None:
+        result_one, _ = evaluate_detector(one, ds, None, keep=args.keep, progress=False, depth_range_m=depth_range(args))
     n_leaf = args.leaf_frames if args.leaf_frames is not None else (10 if args.quick else 50)
     leaf = leaf_ds = None
     if n_leaf > 0:
         leaf_ds = _rendered(args, n_leaf, args.test_seed + 1, distractor_share=1.0)
         leaf = _leaf_false_positives(light, leaf_ds, light.config.inference.score_threshold,
                                      tuple(rng) if rng else None)
+        leaf_one = None if one is None else _leaf_false_positives(one, leaf_ds, light.config.inference.score_threshold,
+                                                                  tuple(rng) if rng else None)
     sel = f"{args.keep}" + (f", N {rng[0]}-{rng[1]} m away" if rng else ", colour only")
     o = result["overall"]
     det, pdj, ang = o["detection"], o["pdj"], o.get("angles", {})
@@ -134,6 +144,7 @@ def run(args) -> BenchResult:
     paper = Detector.random(paper_cfg, device="cpu", seed=args.seed)
     t_light = _time(light, images, repeats=2)
     t_paper = _time(paper, images[: (2 if args.quick else 4)])
+    t_one = None if one is None else _time(one, images, repeats=2)
 
     tables = []
     t = Table("Selections: which detection counts, against which truth",
@@ -167,7 +178,28 @@ def run(args) -> BenchResult:
     t = Table("Inference per 1280x720 image (CPU, 2 threads)", ["model", "median ms", "p99 ms", "n"])
     t.add("light (shipped weights)", t_light["median_ms"], t_light["p99_ms"], t_light["n"])
     t.add("paper (ResNet50-FPN, random weights)", t_paper["median_ms"], t_paper["p99_ms"], t_paper["n"])
+    if t_one is not None:
+        t.add("light, one pass (no test-time flip)", t_one["median_ms"], t_one["p99_ms"], t_one["n"])
     tables.append(t)
+    one_pass = None
+    if result_one is not None:
+        t = Table(f"Test-time flip against one pass (same weights, keep: {sel})",
+                  ["inference", "AP@0.5", "AP@0.75", "F1@0.5", "PDJ@0.2 mean", "alpha-kp / alpha-anno down",
+                   "leaf FP share", "median ms"])
+        one_pass = {}
+        for name, res, tm, lf in (("flip (shipped)", result, t_light, leaf), ("one pass", result_one, t_one,
+                                                                            leaf_one if leaf is not None else None)):
+            d, a = res["overall"]["detection"], res["overall"].get("angles", {})
+            ratio = (a["alpha_kp"]["down"]["mae_deg"] / a["alpha_anno"]["down"]["mae_deg"]) if a else float("nan")
+            primary_name = next(k for k, v in res["selections"].items()
+                                if v["keep"] == args.keep and v["depth_range"] == bool(rng))
+            share = lf[primary_name]["rate"] if lf is not None else float("nan")
+            t.add(name, d["0.5"]["ap_all_point"], d["0.75"]["ap_all_point"], d["0.5"]["f1"],
+                  res["overall"]["pdj"]["0.2"]["mean"], ratio, share, tm["median_ms"])
+            one_pass[name] = {"ap50": d["0.5"]["ap_all_point"], "ap75": d["0.75"]["ap_all_point"],
+                              "f1_50": d["0.5"]["f1"], "pdj02_mean": res["overall"]["pdj"]["0.2"]["mean"],
+                              "alpha_kp_over_anno_down": ratio, "leaf_fp_share": share, "median_ms": tm["median_ms"]}
+        tables.append(t)
 
     if leaf is not None:
         t = Table(f"Frames aimed at leaf nodes ({len(leaf_ds)}, seed {args.test_seed + 1}): a kept detection on no "
@@ -201,10 +233,14 @@ def run(args) -> BenchResult:
         "leaf_frames": None if leaf is None else {"root": str(leaf_ds.root), "seed": args.test_seed + 1,
                                                    "selections": leaf},
         "timing_ms": {"light": t_light, "paper_random_weights": t_paper,
-                      "paper_over_light": t_paper["median_ms"] / t_light["median_ms"]},
+                      "paper_over_light": t_paper["median_ms"] / t_light["median_ms"],
+                      "light_one_pass": t_one},
+        "flip_vs_one_pass": one_pass,
         "seconds": time.perf_counter() - t0,
     }
     notes = [TRAIN_SEEDS_NOTE, f"distractor frames: {fp['n_frames']}, with a leaf-node detection: {fp['n_with_detection']}"]
     return BenchResult("detector", figures, tables,
-                       baseline="paper config (ResNet50-FPN) timed in the same run on the same images", notes=notes,
+                       baseline="paper config (ResNet50-FPN) timed in the same run on the same images"
+                                + ("; the light weights in one pass (no test-time flip), evaluated and timed in the same run"
+                                   if one is not None else ""), notes=notes,
                        passed=passed)

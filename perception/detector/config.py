@@ -108,6 +108,11 @@ class InferenceConfig(ConfigModel):
     """(near, far) [m]: where a depth image comes with the colour image, detections whose
     N lies outside are dropped before ``keep`` chooses (the paper's section 4.2: depth to
     ignore the nodes in the background); ``null``: colour only, as in the paper."""
+    flip_test: bool = False
+    """Test-time flip: the image is also run mirrored (twice the time) and each detection is
+    merged with its mirror image's (box IoU >= 0.5): mean box, keypoints and score; one that
+    only one pass found keeps half its score (see
+    :func:`perception.detector.detection.merge_flipped`). ``false``: one pass."""
 
     @model_validator(mode="after")
     def _depth_range(self):

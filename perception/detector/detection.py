@@ -85,6 +85,47 @@ def keep_detections(dets: list[Detection], keep: str, image_wh: tuple[int, int],
     return [min(good, key=lambda d: float(np.linalg.norm(d.keypoints_px[1] - centre)))]
 
 
+def merge_flipped(dets: list[Detection], mirrored: list[Detection], mode: str = "mean",
+                  match_iou: float = 0.5) -> list[Detection]:
+    """Test-time flip: merge one image's detections with those of its mirror image (mapped
+    back to the image's pixels). Pairs are matched greedily, most confident first, at box IoU
+    >= ``match_iou``; a pair becomes one detection with the mean box and keypoints (x, y and
+    keypoint score). Its score: ``mean`` of the two, or their ``max``; a detection without a
+    partner keeps half its score (``mean``: the other pass gave it none) or all of it
+    (``max``). Most confident first."""
+    if mode not in ("mean", "max"):
+        raise InputError(f"unknown flip merge mode {mode!r}; use mean or max")
+    taken = [False] * len(mirrored)
+    merged = []
+    for d in dets:
+        best, best_iou = -1, match_iou
+        for j, m in enumerate(mirrored):
+            if not taken[j]:
+                iou = _iou(d.box, m.box)
+                if iou >= best_iou:
+                    best, best_iou = j, iou
+        if best < 0:
+            merged.append(Detection(d.box, d.score / 2 if mode == "mean" else d.score, d.keypoints))
+            continue
+        taken[best] = True
+        m = mirrored[best]
+        score = (d.score + m.score) / 2 if mode == "mean" else max(d.score, m.score)
+        merged.append(Detection((d.box + m.box) / 2, score, (d.keypoints + m.keypoints) / 2))
+    merged += [Detection(m.box, m.score / 2 if mode == "mean" else m.score, m.keypoints)
+               for j, m in enumerate(mirrored) if not taken[j]]
+    return sorted(merged, key=lambda d: -d.score)
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> float:
+    """IoU of two [x1, y1, x2, y2] boxes."""
+    w = min(a[2], b[2]) - max(a[0], b[0])
+    h = min(a[3], b[3]) - max(a[1], b[1])
+    if w <= 0 or h <= 0:
+        return 0.0
+    inter = w * h
+    return float(inter / ((a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter))
+
+
 def depth_at_px(depth_m: np.ndarray, px, half: int = 3) -> float:
     """Median of the valid depth [m] in the (2*half+1)^2 window at pixel ``px`` = (u, v);
     NaN when the window has no valid depth (or lies outside the image)."""

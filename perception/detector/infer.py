@@ -15,7 +15,7 @@ import torch
 
 from core.errors import InputError
 from perception.detector.config import DetectorConfig, load_detector_config
-from perception.detector.detection import Detection, keep_detections, within_depth
+from perception.detector.detection import Detection, keep_detections, merge_flipped, within_depth
 from perception.detector.model import WeightsError, build_model, load_weights
 from perception.detector.train import CONFIG, WEIGHTS
 
@@ -66,6 +66,11 @@ class Detector:
         torch.manual_seed(seed)
         return cls(build_model(cfg), cfg, torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu")))
 
+    def with_inference(self, **changes) -> Detector:
+        """The same model with other ``inference`` settings (e.g. ``flip_test=False``)."""
+        inference = self.config.inference.model_copy(update=changes)
+        return Detector(self.model, self.config.model_copy(update={"inference": inference}), self.device, self.source)
+
     def _tensor(self, image: np.ndarray) -> tuple[torch.Tensor, float]:
         """Image tensor, downscaled with cv2's area filter (as in training) when its short
         side exceeds the model's min_size, and the scale used."""
@@ -100,22 +105,23 @@ class Detector:
                                      f"{np.shape(im)[1]}x{np.shape(im)[0]}: align the depth to the colour image first")
         thr = self.config.inference.score_threshold if score_threshold is None else score_threshold
         prepared = [self._tensor(im) for im in images]
-        outputs = self.model([t for t, _ in prepared])
+        flip = self.config.inference.flip_test
+        tensors = [t for t, _ in prepared]
+        outputs = self.model(tensors)
+        if flip:  # a second call: on a 2-core CPU faster than one batch of both (170 against 196 ms)
+            outputs = list(outputs) + list(self.model([t.flip(-1) for t in tensors]))
         result = []
-        for o, (t, _scale) in zip(outputs, prepared):
-            sx = images[len(result)].shape[1] / t.shape[2]
-            sy = images[len(result)].shape[0] / t.shape[1]
-            scores = o["scores"].cpu().numpy()
-            order = np.argsort(-scores, kind="stable")
-            order = order[scores[order] >= thr]
-            boxes = o["boxes"].cpu().numpy() * np.array([sx, sy, sx, sy])
-            kps = o["keypoints"].cpu().numpy() * np.array([sx, sy, 1.0])
-            kscores = o["keypoints_scores"].cpu().numpy()
-            dets = [Detection(boxes[i], float(scores[i]), np.concatenate([kps[i, :, :2], kscores[i, :, None]], axis=1))
-                    for i in order]
-            h, w = images[len(result)].shape[:2]
+        for i_img, (t, _scale) in enumerate(prepared):
+            sx = images[i_img].shape[1] / t.shape[2]
+            sy = images[i_img].shape[0] / t.shape[1]
+            dets = _detections(outputs[i_img], sx, sy)
+            if flip:
+                mirrored = _detections(outputs[len(prepared) + i_img], sx, sy, mirror_width=t.shape[2])
+                dets = merge_flipped(dets, mirrored)
+            dets = [d for d in dets if d.score >= thr]
+            h, w = images[i_img].shape[:2]
             if depths is not None and depth_range_m is not None:
-                dets = within_depth(dets, depths[len(result)], depth_range_m)
+                dets = within_depth(dets, depths[i_img], depth_range_m)
             result.append(keep_detections(dets, keep, (w, h), self.config.inference.score_threshold))
         return result
 
@@ -124,3 +130,20 @@ class Detector:
         """Detections in one (H, W, 3) uint8 RGB image (see :meth:`detect_batch`)."""
         return self.detect_batch([image], keep, score_threshold, None if depth_m is None else [depth_m],
                                  depth_range_m)[0]
+
+
+def _detections(output: dict, sx: float, sy: float, mirror_width: float | None = None) -> list[Detection]:
+    """One image's torchvision output as detections in the input image's pixels, most
+    confident first; ``mirror_width``: the output is of the mirrored model input that wide,
+    mapped back (x -> width - x, as the training flip)."""
+    scores = output["scores"].cpu().numpy()
+    boxes = output["boxes"].cpu().numpy().copy()
+    kps = output["keypoints"].cpu().numpy()[..., :2].copy()
+    if mirror_width is not None:
+        boxes[:, [0, 2]] = mirror_width - boxes[:, [2, 0]]
+        kps[..., 0] = mirror_width - kps[..., 0]
+    boxes *= np.array([sx, sy, sx, sy])
+    kps *= np.array([sx, sy])
+    kscores = output["keypoints_scores"].cpu().numpy()
+    order = np.argsort(-scores, kind="stable")
+    return [Detection(boxes[i], float(scores[i]), np.concatenate([kps[i], kscores[i, :, None]], axis=1)) for i in order]
