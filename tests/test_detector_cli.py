@@ -26,6 +26,7 @@ def test_evaluate_writes_the_report_with_every_selection(testset, tmp_path, caps
     assert result["meta"]["keep"] == "aimed"
     sel = result["selections"]
     assert result["meta"]["depth_range_m"] == [0.3, 0.9]  # the configuration's, on a dataset with depth
+    assert result["meta"]["flip_test"] is True  # the shipped model's inference setting, stated in the report
     assert [(s["keep"], s["depth_range"]) for s in sel.values()] == [
         ("most_confident", False), ("aimed", False), ("most_confident", True), ("aimed", True), ("all", False)]
     assert [s["gt_mode"] for s in sel.values()] == ["target"] * 4 + ["all"]

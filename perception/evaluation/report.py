@@ -464,6 +464,7 @@ def evaluate_detector(detector, dataset: Dataset, out: str | Path | None, *, kee
                                       **{k: o[k] for k in ("detection", "pdj", "coco", "false_positives")}}
     result["meta"] = {"detector": detector.config.name, "weights": detector.source, "dataset": str(dataset.root),
                       "keep": keep, "depth_range_m": None if depth_range_m is None else list(depth_range_m),
+                      "flip_test": bool(detector.config.inference.flip_test),
                       "median_inference_ms": float(np.median(times) * 1e3) if times else None}
     if out is None:
         return result, None
