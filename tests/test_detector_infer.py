@@ -123,7 +123,6 @@ def test_a_bad_depth_range_in_the_config_is_refused(tmp_path):
 
 
 def test_flip_merge_averages_matched_pairs_and_halves_lone_detections():
-    from core.errors import InputError
     from perception.detector.detection import Detection, merge_flipped
 
     def det(x, score, kscore=1.0):
@@ -138,13 +137,10 @@ def test_flip_merge_averages_matched_pairs_and_halves_lone_detections():
     assert np.allclose(pair.box, [92, 50, 142, 150]) and np.allclose(pair.keypoints[:, 0], [102, 102, 102, 132])
     assert np.allclose(pair.keypoints[:, 2], 2.0)  # keypoint scores are averaged too
     assert np.allclose(merged[1].box, lone.box) and np.allclose(merged[2].box, other.box)
-    # max keeps the better score of a pair and the whole score of a lone detection
-    assert [round(d.score, 6) for d in merge_flipped([a, lone], [other, b], "max")] == [0.9, 0.8, 0.6]
     # a partner can be used only once; below the IoU it is no partner
     assert len(merge_flipped([a, det(101, 0.85)], [b])) == 2
     assert len(merge_flipped([a], [det(140, 0.7)])) == 2
-    with pytest.raises(InputError, match="flip merge mode"):
-        merge_flipped([a], [b], "median")
+    assert merge_flipped([], []) == [] and [d.score for d in merge_flipped([], [b])] == [0.35]
 
 
 def test_flip_test_finds_the_same_nodes_and_is_mirror_symmetric(frame):
