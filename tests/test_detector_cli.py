@@ -43,9 +43,10 @@ def test_evaluate_writes_the_report_with_every_selection(testset, tmp_path, caps
 def test_evaluate_colour_only_and_a_bad_depth_range(testset, tmp_path, capsys):
     out = tmp_path / "report"
     assert main(["evaluate", "models/detector_light.pt", "--data", str(testset), "--out", str(out), "--colour-only",
-                 "--no-angles", "--no-progress"]) == 0
+                 "--no-angles", "--no-progress", "--no-flip"]) == 0
     result = json.loads((out / "report.json").read_text())
     assert result["meta"]["depth_range_m"] is None and len(result["selections"]) == 3
+    assert result["meta"]["flip_test"] is False  # --no-flip: one pass, whatever the config says
     assert main(["evaluate", "models/detector_light.pt", "--data", str(testset), "--out", str(out),
                  "--depth-range", "0.9", "0.3", "--no-progress"]) != 0
     assert "--depth-range needs 0 <= NEAR < FAR" in capsys.readouterr().err

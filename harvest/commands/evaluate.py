@@ -57,6 +57,12 @@ def register(sub) -> None:
     p.add_argument("--score-threshold", type=float, default=None,
                    help="operating threshold for F1 and false positives (default: the config's)")
     add_depth_arguments(p)
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--flip", dest="flip_test", action="store_true", default=None,
+                   help="also run each image mirrored and merge the two passes (inference.flip_test; the default "
+                        "of light and the shipped model)")
+    g.add_argument("--no-flip", dest="flip_test", action="store_false",
+                   help="one pass per image (the paper's setting and the default of paper)")
     p.add_argument("--pose-method", choices=("paper", "improved"), default="paper", help="3D stage for the angles")
     p.add_argument("--no-angles", action="store_true", help="skip the 3D stage (no depth needed)")
     p.add_argument("--limit", type=int, default=None, metavar="N", help="first N images only")
@@ -70,6 +76,8 @@ def run(args) -> int:
     from perception.evaluation.report import evaluate_detector
 
     det = Detector.load(args.weights, args.config)
+    if args.flip_test is not None:
+        det = det.with_inference(flip_test=args.flip_test)
     ds = Dataset.open(args.data)
     if args.limit:
         ds = Dataset(ds.root, ds.samples[: args.limit], ds.info)
