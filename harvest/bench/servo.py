@@ -1,5 +1,9 @@
 """Stream a joint trajectory at 500 Hz with servoJ through URRTDEArm to the loopback emulator.
 
+Two client paths: ``URRTDEArm`` in this process, and ``IsolatedURArm`` (the same client in
+a child process of its own, as ``harvest run`` and ``harvest demo`` use it); both stream
+the same samples to the same emulator.
+
 The trajectory is a chain of ruckig rest-to-rest segments through random waypoints
 (half the model's velocity and acceleration limits), sampled every 2 ms: 60 s of it
 (``--quick``: 10 s). It is streamed with the real ``ur_rtde`` client (``initPeriod`` /
@@ -14,7 +18,7 @@ positions: raw, and after removing the servo's constant lag).
 
 Baseline, same run, same scheduling: the same samples streamed through ``SimulatedArm(realtime=True)``,
 a bare Python loop that sleeps to each 2 ms deadline (no network, no client library).
-Criterion: at most 0.5 % missed deadlines through URRTDEArm.
+Criterion: at most 0.5 % missed deadlines through URRTDEArm, in this process and isolated.
 """
 
 from __future__ import annotations
@@ -73,7 +77,21 @@ def _figures(report, dt: float) -> dict:
     }
 
 
+def _stream(arm, samples, dt: float, emu) -> dict:
+    """Connect ``arm``, move to the first sample, stream them all; the stream's figures."""
+    arm.connect()
+    try:
+        arm.move_j(samples[0])
+        before = emu.state()["overruns"]
+        fig = _figures(arm.stream_joint_trajectory(samples, dt), dt)
+        fig["emulator_overruns"] = emu.state()["overruns"] - before
+        return fig
+    finally:
+        arm.disconnect()
+
+
 def run(args) -> BenchResult:
+    from harvest.arm.isolated import IsolatedURArm
     from harvest.arm.realtime import enter_realtime, leave_realtime, realtime_permitted
     from harvest.arm.simulated import SimulatedArm
     from harvest.arm.ur_rtde_arm import URRTDEArm
@@ -111,21 +129,16 @@ def run(args) -> BenchResult:
     with EmulatorProcess(args.host, q0=q0, rt_priority=rt) as emu:
         # fault detection tuned for a shared machine: a 20 ms scheduling gap of the emulator process
         # must not end a 60 s timing run (the fault-latency defaults are exercised by the tests)
-        arm = URRTDEArm(args.host, deadline_tolerance_s=tol, stall_timeout_s=0.1, stream_watchdog_hz=10.0,
-                        rt_priority=rt)
-        arm.connect()
-        try:
-            arm.move_j(samples[0])
-            rep = arm.stream_joint_trajectory(samples, dt)
-            rtde_fig = _figures(rep, dt)
-            rtde_fig["emulator_overruns"] = emu.state()["overruns"]
-        finally:
-            arm.disconnect()
+        kwargs = dict(deadline_tolerance_s=tol, stall_timeout_s=0.1, stream_watchdog_hz=10.0, rt_priority=rt)
+        rtde_fig = _stream(URRTDEArm(args.host, **kwargs), samples, dt, emu)
+        print("IsolatedURArm (the client in its own process, as the cells run it) -> emulator ...", flush=True)
+        iso_fig = _stream(IsolatedURArm(args.host, **kwargs), samples, dt, emu)
 
     table = Table(f"servoJ stream, {duration:g} s at 500 Hz (deadline tolerance {args.tolerance_ms:g} ms)",
                   ["path", "cycles", "missed", "missed %", ">1 ms", ">2 ms", "worst ms", "p99 ms", "drift ms",
                    "track max mrad", "track rms mrad", "lag ms", "max after lag", "final mrad"])
-    for name, f in (("URRTDEArm -> emulator", rtde_fig), ("SimulatedArm (baseline)", base_fig)):
+    for name, f in (("URRTDEArm -> emulator", rtde_fig), ("IsolatedURArm -> emulator", iso_fig),
+                    ("SimulatedArm (baseline)", base_fig)):
         table.add(name, f["cycles"], f["missed"], 100 * f["missed_share"], f["missed_over_1ms"],
                   f["missed_over_2ms"], f["worst_lateness_ms"], f["p99_lateness_ms"], f["drift_ms"],
                   f["tracking_max_mrad"], f["tracking_rms_mrad"], f["lag_ms"], f["tracking_max_after_lag_mrad"],
@@ -133,7 +146,8 @@ def run(args) -> BenchResult:
     ratio = rtde_fig["missed_share"] / base_fig["missed_share"] if base_fig["missed_share"] > 0 else float("nan")
     return BenchResult(
         name="servo",
-        figures={"urrtde": rtde_fig, "baseline_simulated": base_fig, "missed_share_ratio": ratio,
+        figures={"urrtde": rtde_fig, "urrtde_isolated": iso_fig, "baseline_simulated": base_fig,
+                 "missed_share_ratio": ratio,
                  "duration_s": duration, "tolerance_ms": args.tolerance_ms, "rt_priority": rt},
         tables=[table],
         baseline="the same samples through SimulatedArm(realtime=True): a bare sleep-to-deadline Python loop, "
@@ -144,5 +158,6 @@ def run(args) -> BenchResult:
                "tracking error: largest joint error of actual vs commanded position per cycle; 'after lag' "
                "removes the constant servo lag (lookahead 0.1 s, gain 300)",
                "the emulator runs in its own process, as a controller would; its 500 Hz loop shares the CPUs"],
-        passed={"<= 0.5 % missed 2 ms deadlines through URRTDEArm": rtde_fig["missed_share"] <= 0.005},
+        passed={"<= 0.5 % missed 2 ms deadlines through URRTDEArm": rtde_fig["missed_share"] <= 0.005,
+                "<= 0.5 % missed 2 ms deadlines through IsolatedURArm": iso_fig["missed_share"] <= 0.005},
     )
