@@ -154,11 +154,12 @@ def test_flip_test_finds_the_same_nodes_and_is_mirror_symmetric(frame):
     two = flipped.detect(img, score_threshold=0.5, keep="all")
     assert one and two
     # the confident nodes of one pass are found with the flip too, at about the same keypoints
-    from perception.detector.detection import _iou
+    from perception.evaluation.metrics import box_iou
 
     for d in one[:3]:
-        best = max(two, key=lambda t: _iou(d.box, t.box))
-        assert _iou(d.box, best.box) > 0.7
+        ious = box_iou([d.box], [t.box for t in two])[0]
+        best = two[int(np.argmax(ious))]
+        assert ious.max() > 0.7
         assert np.abs(best.keypoints_px - d.keypoints_px).max() < 0.1 * d.diagonal_px
     # the mirrored image gives the mirrored detections: both passes are merged the same way
     mirror = flipped.detect(np.ascontiguousarray(img[:, ::-1]), score_threshold=0.5, keep="all")

@@ -92,16 +92,15 @@ def merge_flipped(dets: list[Detection], mirrored: list[Detection], match_iou: f
     keypoint score) and score. A detection without a partner keeps half its score: the other
     pass gave it none. (Keeping the higher score of a pair and all of a lone one's instead
     gave AP@0.5 0.788 against 0.798 on the test set.) Most confident first."""
-    taken = [False] * len(mirrored)
+    from perception.evaluation.metrics import box_iou
+
+    ious = box_iou([d.box for d in dets], [m.box for m in mirrored])
+    taken = np.zeros(len(mirrored), bool)
     merged = []
-    for d in dets:
-        best, best_iou = -1, match_iou
-        for j, m in enumerate(mirrored):
-            if not taken[j]:
-                iou = _iou(d.box, m.box)
-                if iou >= best_iou:
-                    best, best_iou = j, iou
-        if best < 0:
+    for i, d in enumerate(dets):
+        free = np.where(taken, -1.0, ious[i]) if len(mirrored) else np.zeros(0)
+        best = int(np.argmax(free)) if free.size else -1
+        if best < 0 or free[best] < match_iou:
             merged.append(Detection(d.box, d.score / 2, d.keypoints))
             continue
         taken[best] = True
@@ -109,16 +108,6 @@ def merge_flipped(dets: list[Detection], mirrored: list[Detection], match_iou: f
         merged.append(Detection((d.box + m.box) / 2, (d.score + m.score) / 2, (d.keypoints + m.keypoints) / 2))
     merged += [Detection(m.box, m.score / 2, m.keypoints) for j, m in enumerate(mirrored) if not taken[j]]
     return sorted(merged, key=lambda d: -d.score)
-
-
-def _iou(a: np.ndarray, b: np.ndarray) -> float:
-    """IoU of two [x1, y1, x2, y2] boxes."""
-    w = min(a[2], b[2]) - max(a[0], b[0])
-    h = min(a[3], b[3]) - max(a[1], b[1])
-    if w <= 0 or h <= 0:
-        return 0.0
-    inter = w * h
-    return float(inter / ((a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter))
 
 
 def depth_at_px(depth_m: np.ndarray, px, half: int = 3) -> float:
