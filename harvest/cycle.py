@@ -124,6 +124,12 @@ class DetectorKeypoints:
         self.min_score = min_score
         self.depth_range_m = detector.config.inference.depth_range_m
 
+    def describe(self) -> dict:
+        """What produces the detections, for the log: weights file, configuration, inference settings."""
+        cfg = self.detector.config
+        return {"source": self.name, "weights": self.detector.source, "config": cfg.name,
+                "inference": cfg.inference.model_dump(mode="json"), "min_score": self.min_score}
+
     def find(self, frame, camera) -> list[Candidate]:
         dets = self.detector.detect(frame.color, keep="all", score_threshold=0.05)
         return [Candidate(d.keypoints_px, d.box_xywh, d.score, "detector") for d in dets]
@@ -254,6 +260,7 @@ class HarvestCycle:
         arm = cell.arm
         self._log({"kind": "run_start", "cell": cell.config.name, "config": cell.config.model_dump(mode="json"),
                    "targets": len(targets), "keypoints": cell.keypoints.name,
+                   "keypoint_source": _describe(cell.keypoints),
                    "calibration": {"mounting": cell.calibration.mounting, "X_camera": cell.calibration.X_camera,
                                    "method": cell.calibration.method, "date": cell.calibration.date},
                    "q_drop_deg": np.degrees(cell.q_drop), "q_home_deg": np.degrees(cell.q_home)})
@@ -832,6 +839,13 @@ def _rank(view: View) -> tuple:
 RETREAT_AFTER = (Outcome.NO_NODE, Outcome.NO_DEPTH, Outcome.LOW_QUALITY, Outcome.OUT_OF_REACH, Outcome.COLLISION,
                  Outcome.PLANNING_FAILED)
 """Outcomes after which the arm (standing at a scan pose, nothing sent toward the plant) goes home."""
+
+
+def _describe(keypoints) -> dict:
+    """A keypoint source's own account of itself (the detector: weights, configuration and
+    inference settings), else its name."""
+    describe = getattr(keypoints, "describe", None)
+    return describe() if callable(describe) else {"source": keypoints.name}
 
 
 def _arm_outcome(exc: Exception) -> Outcome:

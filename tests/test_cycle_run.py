@@ -399,3 +399,27 @@ def test_when_no_pose_gives_a_cut_cycle_the_first_reason_is_reported(sim_config,
     states = [t["state"] for t in r.transitions]
     assert State.APPROACH.value not in states and State.CUT.value not in states
     cell.close()
+
+
+def test_a_cycle_with_the_shipped_detector_logs_what_detected(sim_config, tmp_path):
+    """The real detector in the cycle (no ground truth): the run_start line names its weights and
+    inference settings, so a logged run can be judged and reproduced later."""
+    config, base = sim_config
+    cell = build_cell(config, base, log_path=tmp_path / "cycles.jsonl", keypoint_source="detector", nodes=2,
+                      arm=SimulatedArm("ur5e"))
+    try:
+        with CycleLog(cell.log_path) as log:
+            results = HarvestCycle(cell, log).run([cell.targets[HARVESTABLE]])
+    finally:
+        cell.close()
+    records = read_log(cell.log_path).records
+    src = records[0]["keypoint_source"]
+    assert src["source"] == "detector" and src["weights"].endswith("detector_light.pt") and src["config"] == "light"
+    assert src["inference"]["flip_test"] is True and src["inference"]["depth_range_m"] == [0.3, 0.9]
+    view = records[1]["views"][0]
+    assert view["detections"] and all(d["source"] == "detector" for d in view["detections"])
+    # the detector finds this node as the ground truth does, and the cut lands on its true peduncle
+    r = results[0]
+    assert r.outcome == Outcome.HARVESTED, r.message
+    true_B = cell.world.node_in_base(cell.world.node(cell.targets[HARVESTABLE].node_id), cell.targets[HARVESTABLE].X_W_B)
+    assert evaluate_cut(r.plan, true_B, cell.robot.cutter)["within_tolerance"]
