@@ -125,7 +125,7 @@ def run(args) -> BenchResult:
     if one is not None:
         result_one, _ = evaluate_detector(one, ds, None, keep=args.keep, progress=False, depth_range_m=depth_range(args))
     n_leaf = args.leaf_frames if args.leaf_frames is not None else (10 if args.quick else 50)
-    leaf = leaf_ds = None
+    leaf = leaf_ds = leaf_one = None
     if n_leaf > 0:
         leaf_ds = _rendered(args, n_leaf, args.test_seed + 1, distractor_share=1.0)
         leaf = _leaf_false_positives(light, leaf_ds, light.config.inference.score_threshold,
@@ -133,6 +133,8 @@ def run(args) -> BenchResult:
         leaf_one = None if one is None else _leaf_false_positives(one, leaf_ds, light.config.inference.score_threshold,
                                                                   tuple(rng) if rng else None)
     sel = f"{args.keep}" + (f", N {rng[0]}-{rng[1]} m away" if rng else ", colour only")
+    primary = next(name for name, a in result["selections"].items()
+                   if a["keep"] == args.keep and a["depth_range"] == bool(rng))
     o = result["overall"]
     det, pdj, ang = o["detection"], o["pdj"], o.get("angles", {})
 
@@ -187,13 +189,10 @@ def run(args) -> BenchResult:
                   ["inference", "AP@0.5", "AP@0.75", "F1@0.5", "PDJ@0.2 mean", "alpha-kp / alpha-anno down",
                    "leaf FP share", "median ms"])
         one_pass = {}
-        for name, res, tm, lf in (("flip (shipped)", result, t_light, leaf), ("one pass", result_one, t_one,
-                                                                            leaf_one if leaf is not None else None)):
+        for name, res, tm, lf in (("flip (shipped)", result, t_light, leaf), ("one pass", result_one, t_one, leaf_one)):
             d, a = res["overall"]["detection"], res["overall"].get("angles", {})
             ratio = (a["alpha_kp"]["down"]["mae_deg"] / a["alpha_anno"]["down"]["mae_deg"]) if a else float("nan")
-            primary_name = next(k for k, v in res["selections"].items()
-                                if v["keep"] == args.keep and v["depth_range"] == bool(rng))
-            share = lf[primary_name]["rate"] if lf is not None else float("nan")
+            share = lf[primary]["rate"] if lf is not None else float("nan")
             t.add(name, d["0.5"]["ap_all_point"], d["0.75"]["ap_all_point"], d["0.5"]["f1"],
                   res["overall"]["pdj"]["0.2"]["mean"], ratio, share, tm["median_ms"])
             one_pass[name] = {"ap50": d["0.5"]["ap_all_point"], "ap75": d["0.75"]["ap_all_point"],
@@ -207,8 +206,6 @@ def run(args) -> BenchResult:
         for name, a in leaf.items():
             t.add(name, a["n_frames"], a["n_with_detection"], a["rate"])
         tables.append(t)
-    primary = next(name for name, a in result["selections"].items()
-                   if a["keep"] == args.keep and a["depth_range"] == bool(rng))
     fp = leaf[primary] if leaf is not None else o["false_positives"]
     p02 = pdj["0.2"]
     mae_ok = bool(ang) and all(

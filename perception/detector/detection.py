@@ -98,7 +98,7 @@ def merge_flipped(dets: list[Detection], mirrored: list[Detection], match_iou: f
     taken = np.zeros(len(mirrored), bool)
     merged = []
     for i, d in enumerate(dets):
-        free = np.where(taken, -1.0, ious[i]) if len(mirrored) else np.zeros(0)
+        free = np.where(taken, -1.0, ious[i])  # box_iou is (len(dets), 0) when nothing was mirrored
         best = int(np.argmax(free)) if free.size else -1
         if best < 0 or free[best] < match_iou:
             merged.append(Detection(d.box, d.score / 2, d.keypoints))
