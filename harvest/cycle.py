@@ -11,10 +11,18 @@ Per scan target (a scan configuration; in the simulator also the trolley stop)::
   matter) or ``X_B_C`` (eye-to-hand), both from the calibration result file.
 * Viewpoints: the scan targets use the preferred viewpoints (``perception.viewpoints``,
   default V2 then V1, the paper's best; V5 rightward worst). When the detection's
-  confidence is below ``keypoints.min_score`` or the 3D fit is poor (residual above
-  ``perception.max_residual_mm`` or fewer than ``min_points`` points), a SECOND_VIEW is
-  taken from the next preferred viewpoint around the *estimated* node, and the better of
-  the two estimates is used; if neither is good enough the node is skipped (LOW_QUALITY).
+  confidence is below ``keypoints.min_score`` or the 3D estimate is not trusted (fit
+  residual, depth support, plausibility, occluders), a SECOND_VIEW is taken (up to
+  ``perception.max_views`` in all): the next preferred viewpoint around the *estimated*
+  node, then the first view swung 20 and 35 deg either way about it. When an estimate is
+  rejected because its peduncle points out of the image plane, the next view is the
+  square-on one (the paper's section 4.2, next best view): the camera turned about the node
+  until the estimated peduncle lies across the image. The best trusted estimate is used; if
+  none is good enough the node is skipped (LOW_QUALITY).
+* Planning on the estimate: the collision model of the stem and truss is the estimate, so
+  when no collision-free cut is found on one view's estimate (COLLISION, PLANNING_FAILED)
+  the other trusted views' estimates are planned on, then more views are taken while
+  ``max_views`` allows.
 * Failures: after a perception or planning failure (nothing was sent toward the plant) the
   arm retreats from the scan pose to home (SAFE_RETREAT) and the run goes on with the next
   node. Arm faults (protective stop, emergency
@@ -185,9 +193,10 @@ def depth_gate(candidates: list[Candidate], frame, near_m: float, far_m: float) 
 
 
 # ---------------------------------------------------------------------------- results
-@dataclass
+@dataclass(eq=False)
 class View:
-    """One capture and what perception made of it (kept in memory for reports)."""
+    """One capture and what perception made of it (kept in memory for reports); views
+    compare by identity."""
 
     viewpoint: str
     q: np.ndarray
@@ -232,6 +241,26 @@ class CycleResult:
 
 
 # ---------------------------------------------------------------------------- the cycle
+@dataclass
+class _ViewSearch:
+    """The views of one cycle so far: the best estimate, the trusted views, the viewpoints
+    still to try (None: not made yet) and the ones skipped (unreachable)."""
+
+    best: View
+    origin_B: Any
+    """where the scan aimed [m, B] (the row map), or None"""
+    confirmed: bool
+    trusted: list = field(default_factory=list)
+    options: list | None = None
+    skipped: list = field(default_factory=list)
+    squared: bool = False
+    """a square-on view (:func:`square_on_yaw`) was chosen"""
+
+    def __post_init__(self):
+        if self.best.quality_ok:
+            self.trusted.append(self.best)
+
+
 class HarvestCycle:
     """Runs cycles on a :class:`harvest.cell.Cell`.
 
@@ -404,47 +433,21 @@ class HarvestCycle:
         # every view's estimate is checked against where the scan aimed (the row map), not
         # against the previous view's estimate: a wrong first estimate must not lead the
         # second views, step by step, away from the node
-        origin_B = _scan_aim(view, pcfg.view_distance_m) if self._scan_aimed() else None
-        best = view
-        # more views while the estimate is not trusted: the other preferred viewpoints around
-        # the estimated node, then the first view swung 20 deg either way about it (or, with no
-        # estimate, about the point the scan pose aims at; a named viewpoint without an estimate
-        # is aimed at a nominal node there, see nominal_node)
-        options = [(vp, 0.0) for vp in pcfg.viewpoints if vp != target.viewpoint] + [("swing", 20.0), ("swing", -20.0),
-                                                                                       ("swing", 35.0), ("swing", -35.0)]
-        skipped = []
+        search = _ViewSearch(view, _scan_aim(view, pcfg.view_distance_m) if self._scan_aimed() else None,
+                             confirmed=not pcfg.confirm_view)
         if cell.calibration.mounting != "eye_in_hand":
-            options = []
+            search.options = []
             if not view.quality_ok:
-                skipped.append("none (a fixed camera has one view)")
-        confirmed = not pcfg.confirm_view
-        trusted = [view] if view.quality_ok else []
-        while pcfg.second_view and (not best.quality_ok or not confirmed) and options and len(views) < pcfg.max_views:
-            vp, yaw = options.pop(0)
-            centre = _node_anchor(best, view, pcfg.view_distance_m)
-            around = best.points_B if best.points_B is not None else nominal_node(centre, best)
-            q2 = self._second_view_joints(around, vp, view.X_B_C if vp == "swing" else None, centre, yaw)
-            if q2 is None:
-                skipped.append(f"{vp}{'' if vp != 'swing' else f' {yaw:+.0f} deg'} not reachable")
-                continue
-            enter(State.SECOND_VIEW, f"{vp}: {best.quality_reason}")
-            timings["scan_motion_s"] += self._stream_to("second_view", q2)
-            v2 = self._look(target.viewpoint if vp == "swing" else vp, centre, enter, timings, origin_B)
-            views.append(v2)
-            if v2.quality_ok:
-                pair = next((t for t in trusted if views_agree(t, v2, pcfg)), None)
-                trusted.append(v2)
-                if pair is not None:
-                    best, confirmed = pair, True
-                elif not best.quality_ok:
-                    best = v2
-            elif v2.points_B is not None and not best.quality_ok and _rank(v2) < _rank(best):
-                best = v2
-        if skipped and not best.quality_ok:
-            best.quality_reason += "; other views: " + ", ".join(skipped)
-        if best.quality_ok and not confirmed:
-            what = (f"{len(trusted)} trusted views disagree" if len(trusted) > 1
-                    else "no second view confirmed it" + (f" ({', '.join(skipped)})" if skipped else ""))
+                search.skipped.append("none (a fixed camera has one view)")
+        # more views while the estimate is not trusted (or not confirmed)
+        self._search_views(search, target, views, enter, timings,
+                           lambda: not search.best.quality_ok or not search.confirmed)
+        best = search.best
+        if search.skipped and not best.quality_ok:
+            best.quality_reason += "; other views: " + ", ".join(search.skipped)
+        if best.quality_ok and not search.confirmed:
+            what = (f"{len(search.trusted)} trusted views disagree" if len(search.trusted) > 1
+                    else "no second view confirmed it" + (f" ({', '.join(search.skipped)})" if search.skipped else ""))
             return Outcome.LOW_QUALITY, f"perception.confirm_view: {what}"
         if best.points_B is None:
             err = best.error or "no node"
@@ -452,15 +455,96 @@ class HarvestCycle:
                     else Outcome.LOW_QUALITY), err
         if not best.quality_ok:
             return Outcome.LOW_QUALITY, f"perception not trusted after {len(views)} view(s): {best.quality_reason}"
-        # the plan starts where the arm is; when no cycle from there works and the arm has moved
-        # for other views, it is tried from the poses it looked from before (the scan pose
-        # first), and the arm goes back there before the approach: the cut itself is the same,
-        # only the way into it differs
-        q_now = self.cell.arm.joint_positions()
-        enter(State.PLAN)
+        # a cut planned on one estimate can collide with the stem or truss as that estimate
+        # places them, while another view's estimate of the same node plans cleanly (the
+        # collision model is the estimate): on a collision or planning failure the other
+        # trusted views are planned on, then (while views remain) more views are taken
+        planned: list[View] = []
+        while True:
+            planned.append(best)
+            outcome, result = self._plan(best, views, enter, timings)
+            if outcome is not None:
+                failure = result if len(planned) == 1 else f"{result} (planned on {len(planned)} views' estimates)"
+                if outcome not in (Outcome.COLLISION, Outcome.PLANNING_FAILED) or pcfg.confirm_view:
+                    return outcome, failure
+                n_trusted = len(search.trusted)
+                alternative = next((v for v in search.trusted if v not in planned), None)
+                if alternative is None and pcfg.second_view:
+                    self._search_views(search, target, views, enter, timings,
+                                       lambda: len(search.trusted) == n_trusted)
+                    alternative = next((v for v in search.trusted if v not in planned), None)
+                if alternative is None:
+                    return outcome, failure
+                enter(State.PLAN, f"again on the {alternative.viewpoint} view's estimate: {result}")
+                best = alternative
+                continue
+            plan, q_start, from_view = result
+            break
+        if from_view:
+            enter(State.MOVE_TO_SCAN, f"back to the {from_view} view's pose: no cut cycle from here")
+            timings["scan_motion_s"] += self._stream_to("back_to_view", q_start)
+        ctx["plan"] = plan
+        return self._execute(plan, enter, timings, ctx)
+
+    def _search_views(self, search: _ViewSearch, target, views: list, enter, timings, wanted: Callable) -> None:
+        """Take more views while ``wanted()`` and options and ``perception.max_views`` remain:
+        the other preferred viewpoints around the estimated node, then the first view swung
+        20 and 35 deg either way about it (or, with no estimate, about the point the scan pose
+        aims at; a named viewpoint without an estimate is aimed at a nominal node there, see
+        :func:`nominal_node`). Updates ``search`` (best, trusted, confirmed, skipped)."""
+        pcfg = self.cell.config.perception
+        first = views[0]
+        if search.options is None:
+            search.options = [(vp, 0.0) for vp in pcfg.viewpoints if vp != target.viewpoint] + [
+                ("swing", 20.0), ("swing", -20.0), ("swing", 35.0), ("swing", -35.0)]
+        while pcfg.second_view and wanted() and search.options and len(views) < pcfg.max_views:
+            best = search.best
+            if not search.squared and best.points_B is not None and not best.quality_ok \
+                    and "out of the image plane" in best.quality_reason:
+                # next best view (the paper's section 4.2): the peduncle points out of the image
+                # plane, so turn the camera about the node until the estimated peduncle lies
+                # across the image (once per node; the estimate may be what was wrong)
+                yaw = square_on_yaw(best, pcfg.max_out_of_plane_deg)
+                if yaw is not None:
+                    search.squared = True
+                    search.options.insert(0, ("square-on", yaw))
+            vp, yaw = search.options.pop(0)
+            swung = vp in ("swing", "square-on")
+            centre = _node_anchor(best, first, pcfg.view_distance_m)
+            around = best.points_B if best.points_B is not None else nominal_node(centre, best)
+            q2 = self._second_view_joints(around, "swing" if swung else vp,
+                                          (best.X_B_C if vp == "square-on" else first.X_B_C) if swung else None,
+                                          centre, yaw)
+            if q2 is None:
+                search.skipped.append(f"{vp}{f' {yaw:+.0f} deg' if swung else ''} not reachable")
+                continue
+            enter(State.SECOND_VIEW, f"{vp}{f' {yaw:+.0f} deg' if swung else ''}: "
+                                     f"{best.quality_reason if not best.quality_ok else 'another estimate'}")
+            timings["scan_motion_s"] += self._stream_to("second_view", q2)
+            v2 = self._look(target.viewpoint if swung else vp, centre, enter, timings, search.origin_B)
+            views.append(v2)
+            if v2.quality_ok:
+                pair = next((t for t in search.trusted if views_agree(t, v2, pcfg)), None)
+                search.trusted.append(v2)
+                if pair is not None:
+                    search.best, search.confirmed = pair, True
+                elif not best.quality_ok:
+                    search.best = v2
+            elif v2.points_B is not None and not best.quality_ok and _rank(v2) < _rank(best):
+                search.best = v2
+
+    def _plan(self, best: View, views: list, enter, timings) -> tuple:
+        """Plan the cut cycle on ``best``'s estimate: (None, (plan, q_start, from_view)) or
+        (outcome, reason). The plan starts where the arm is; when no cycle from there works
+        and the arm has moved for other views, it is tried from the poses it looked from
+        before (the scan pose first), and the arm goes back there before the approach: the cut
+        itself is the same, only the way into it differs."""
         from harvest.planning.cutpose import NodeKeypoints
         from harvest.planning.errors import CollisionError, JointLimitError, OutOfReachError
 
+        cell = self.cell
+        q_now = cell.arm.joint_positions()
+        enter(State.PLAN)
         starts = [(q_now, "")]
         for v in views:
             if all(np.abs(v.q - q).max() > 1e-3 for q, _ in starts):
@@ -468,22 +552,15 @@ class HarvestCycle:
         t = time.perf_counter()
         try:
             node = NodeKeypoints.from_points(*(best.points_B[k] for k in ("N", "P", "U", "D")))
-            plan, q_start, from_view = _first_plan(cell.planner, node, starts, cell.q_drop)
+            return None, _first_plan(cell.planner, node, starts, cell.q_drop)
         except (OutOfReachError, JointLimitError) as exc:
-            timings["plan_ms"] += (time.perf_counter() - t) * 1e3
             return Outcome.OUT_OF_REACH, str(exc)
         except CollisionError as exc:
-            timings["plan_ms"] += (time.perf_counter() - t) * 1e3
             return Outcome.COLLISION, str(exc)
         except PlanningError as exc:
-            timings["plan_ms"] += (time.perf_counter() - t) * 1e3
             return Outcome.PLANNING_FAILED, str(exc)
-        timings["plan_ms"] += (time.perf_counter() - t) * 1e3
-        if from_view:
-            enter(State.MOVE_TO_SCAN, f"back to the {from_view} view's pose: no cut cycle from here")
-            timings["scan_motion_s"] += self._stream_to("back_to_view", q_start)
-        ctx["plan"] = plan
-        return self._execute(plan, enter, timings, ctx)
+        finally:
+            timings["plan_ms"] += (time.perf_counter() - t) * 1e3
 
     def _execute(self, plan, enter, timings, ctx) -> tuple[Outcome, str]:
         from harvest.planning.plan import concatenate
@@ -498,10 +575,13 @@ class HarvestCycle:
         if "close" in segs:
             self._stream_samples(segs["close"].q)
         enter(State.RETREAT)
-        self._stream_samples(segs["retreat"].q)
+        # the retreat ends at speed (through the retreat pose, like the pre-cut pose): streamed
+        # as two trajectories the arm would lag behind the drop move's first sample, so the
+        # two go as one (a fault in the drop move still backs out to the retreat pose: the
+        # joint move there is the drop move's own path, reversed)
+        self._stream_samples(concatenate([segs["retreat"], segs["drop"]])[1])
         ctx["in_plant"] = False
         enter(State.DROP)
-        self._stream_samples(segs["drop"].q)
         arm.set_cutter(False)
         timings["cycle_motion_s"] += plan.duration_s
         timings["motion_s"] = timings["scan_motion_s"] + timings["cycle_motion_s"]
@@ -757,6 +837,29 @@ def views_agree(a: View, b: View, pc) -> bool:
     pa, pb = a.points_B["P"] - a.points_B["N"], b.points_B["P"] - b.points_B["N"]
     cos = float(pa @ pb / max(np.linalg.norm(pa) * np.linalg.norm(pb), 1e-12))
     return dn <= pc.confirm_tolerance_mm and float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))) <= pc.confirm_angle_deg
+
+
+def square_on_yaw(view: View, max_out_of_plane_deg: float, max_yaw_deg: float = 45.0) -> float | None:
+    """The turn [deg] of ``view``'s camera about the vertical through the node that brings its
+    estimated peduncle (N -> P, in B) nearest the image plane, within +-``max_yaw_deg`` (5 deg
+    steps, the smallest turn among equals); None when no turn of at least 10 deg brings it
+    within ``max_out_of_plane_deg``."""
+    ped = np.asarray(view.points_B["P"], float) - np.asarray(view.points_B["N"], float)
+    length = float(np.linalg.norm(ped))
+    if length < 1e-6:
+        return None
+    ped /= length
+    z = view.X_B_C.rotation[:, 2]
+    best = None
+    for deg in sorted(np.arange(-max_yaw_deg, max_yaw_deg + 1e-9, 5.0), key=abs):
+        c, s = np.cos(np.radians(deg)), np.sin(np.radians(deg))
+        zr = np.array([c * z[0] - s * z[1], s * z[0] + c * z[1], z[2]])  # R_z(deg) @ z
+        out = float(np.degrees(np.arcsin(min(1.0, abs(float(ped @ zr))))))
+        if best is None or out < best[1] - 1e-9:
+            best = (float(deg), out)
+    if best is None or abs(best[0]) < 10.0 or best[1] > max_out_of_plane_deg:
+        return None
+    return best[0]
 
 
 def plausibility(points_C, X_B_C, pc) -> list[str]:

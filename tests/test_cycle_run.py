@@ -423,3 +423,87 @@ def test_a_cycle_with_the_shipped_detector_logs_what_detected(sim_config, tmp_pa
     assert r.outcome == Outcome.HARVESTED, r.message
     true_B = cell.world.node_in_base(cell.world.node(cell.targets[HARVESTABLE].node_id), cell.targets[HARVESTABLE].X_W_B)
     assert evaluate_cut(r.plan, true_B, cell.robot.cutter)["within_tolerance"]
+
+
+def test_a_cut_that_collides_on_one_view_s_estimate_is_planned_on_another_view_s(sim_config, tmp_path):
+    """The collision model is the estimate: when the planner finds no collision-free cut on
+    the trusted view's estimate, the cycle takes another view and plans on its estimate."""
+    from harvest.planning.errors import CollisionError
+
+    config, base = sim_config
+    cell = build_cell(config, base, log_path=tmp_path / "cycles.jsonl", keypoint_source="ground_truth", nodes=2)
+    target = cell.targets[HARVESTABLE]
+    real_plan = cell.planner.plan
+    planned_on = []
+
+    def collide_on_the_first_estimate(node, q_start, q_drop):
+        if not planned_on or np.allclose(node.N, planned_on[0]):
+            planned_on.append(np.array(node.N))
+            raise CollisionError("cutter_body-stem (test: the first estimate's stem)")
+        planned_on.append(np.array(node.N))
+        return real_plan(node, q_start, q_drop)
+
+    cell.planner.plan = collide_on_the_first_estimate
+    r = HarvestCycle(cell, None).run([target])[0]
+    assert r.outcome == Outcome.HARVESTED, r.message
+    trusted = [v for v in r.views if v.quality_ok]
+    assert len(r.views) >= 2 and len(trusted) >= 2
+    assert np.allclose(r.plan.node.N, trusted[1].points_B["N"])  # cut on the second view's estimate
+    again = [t for t in r.transitions if t["text"].startswith("again on the")]
+    assert again and again[0]["state"] == State.PLAN.value and "test: the first estimate" in again[0]["text"]
+    states = [t["state"] for t in r.transitions]
+    assert states.index(State.SECOND_VIEW.value) > states.index(State.PLAN.value)  # looked again after planning
+    cell.close()
+
+
+def test_when_every_view_s_estimate_collides_the_cycle_gives_up_without_approaching(sim_config, tmp_path):
+    from harvest.planning.errors import CollisionError
+
+    config, base = sim_config
+    cell = build_cell(config, base, log_path=tmp_path / "cycles.jsonl", keypoint_source="ground_truth", nodes=2)
+    cell.planner.plan = lambda node, q_start, q_drop: (_ for _ in ()).throw(CollisionError("no cut (test)"))
+    r = HarvestCycle(cell, None).run([cell.targets[HARVESTABLE]])[0]
+    assert r.outcome == Outcome.COLLISION and "no cut (test)" in r.message
+    assert len(r.views) == config.perception.max_views and "views' estimates" in r.message
+    states = [t["state"] for t in r.transitions]
+    assert State.APPROACH.value not in states and State.CUT.value not in states
+    cell.close()
+
+
+def test_square_on_yaw_turns_the_camera_until_the_peduncle_lies_across_the_image():
+    from core.transforms import Transform
+    from harvest.cycle import View, square_on_yaw
+
+    # camera looking along B's +y (image right = +x, image down = -z)
+    X_B_C = Transform(np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]), [0.0, -0.5, 0.3])
+
+    def view(ped_dir):
+        N = np.array([0.0, 0.0, 0.3])
+        v = View("V1", np.zeros(6), Transform.identity(), X_B_C, None)
+        v.points_B = {"N": N, "P": N + 0.04 * np.asarray(ped_dir, float), "U": N + [0, 0, 0.06], "D": N - [0, 0, 0.06]}
+        return v
+
+    a = np.radians(50.0)  # horizontal peduncle, 50 deg out of the image plane (towards the camera)
+    yaw = square_on_yaw(view([np.cos(a), -np.sin(a), 0.0]), 40.0)
+    assert yaw is not None and abs(abs(yaw) - 45.0) < 1e-9  # the largest turn allowed; 5 deg out of plane after it
+    c, s = np.cos(np.radians(yaw)), np.sin(np.radians(yaw))
+    z = np.array([-s, c, 0.0])  # the turned optical axis
+    assert np.degrees(np.arcsin(abs(z @ [np.cos(a), -np.sin(a), 0.0]))) == pytest.approx(5.0, abs=1e-6)
+    a = np.radians(30.0)
+    assert square_on_yaw(view([np.cos(a), -np.sin(a), 0.0]), 40.0) == pytest.approx(-30.0) or \
+        square_on_yaw(view([np.cos(a), -np.sin(a), 0.0]), 40.0) == pytest.approx(30.0)
+    assert square_on_yaw(view([1.0, -0.05, 0.0]), 40.0) is None  # already across the image: no turn
+    assert square_on_yaw(view([0.0, -1.0, 0.0]), 40.0) is None  # end-on: 45 deg does not bring it within 40
+
+
+def test_a_peduncle_out_of_the_image_plane_gets_a_square_on_view(sim_config, tmp_path):
+    """With the out-of-plane limit at 1 deg every estimate is 'out of the image plane': the
+    next view turns the camera about the node towards the peduncle's broadside."""
+    config, base = sim_config
+    config = config.model_copy(update={"perception": config.perception.model_copy(update={"max_out_of_plane_deg": 1.0})})
+    cell = build_cell(config, base, log_path=tmp_path / "cycles.jsonl", keypoint_source="ground_truth", nodes=2)
+    r = HarvestCycle(cell, None).run([cell.targets[HARVESTABLE]])[0]
+    seconds = [t["text"] for t in r.transitions if t["state"] == State.SECOND_VIEW.value]
+    assert seconds and any(s.startswith("square-on") for s in seconds), seconds
+    assert sum(s.startswith("square-on") for s in seconds) == 1  # once per node
+    cell.close()
