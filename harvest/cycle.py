@@ -498,13 +498,13 @@ class HarvestCycle:
             search.options = [(vp, 0.0) for vp in pcfg.viewpoints if vp != target.viewpoint] + [
                 ("swing", 20.0), ("swing", -20.0), ("swing", 35.0), ("swing", -35.0)]
         while pcfg.second_view and wanted() and search.options and len(views) < pcfg.max_views:
-            best = search.best
-            if not search.squared and best.points_B is not None and not best.quality_ok \
-                    and "out of the image plane" in best.quality_reason:
-                # next best view (the paper's section 4.2): the peduncle points out of the image
-                # plane, so turn the camera about the node until the estimated peduncle lies
-                # across the image (once per node; the estimate may be what was wrong)
-                yaw = square_on_yaw(best, pcfg.max_out_of_plane_deg)
+            best, last = search.best, views[-1]
+            if not search.squared and last.points_B is not None and not last.quality_ok \
+                    and "out of the image plane" in last.quality_reason:
+                # next best view (the paper's section 4.2): the last view's peduncle points out
+                # of the image plane, so turn its camera about the node until the estimated
+                # peduncle lies across the image (once per node; the estimate may be what was wrong)
+                yaw = square_on_yaw(last, pcfg.max_out_of_plane_deg)
                 if yaw is not None:
                     search.squared = True
                     search.options.insert(0, ("square-on", yaw))
@@ -513,7 +513,7 @@ class HarvestCycle:
             centre = _node_anchor(best, first, pcfg.view_distance_m)
             around = best.points_B if best.points_B is not None else nominal_node(centre, best)
             q2 = self._second_view_joints(around, "swing" if swung else vp,
-                                          (best.X_B_C if vp == "square-on" else first.X_B_C) if swung else None,
+                                          (last.X_B_C if vp == "square-on" else first.X_B_C) if swung else None,
                                           centre, yaw)
             if q2 is None:
                 search.skipped.append(f"{vp}{f' {yaw:+.0f} deg' if swung else ''} not reachable")
