@@ -471,7 +471,7 @@ class HarvestCycle:
                 alternative = next((v for v in search.trusted if v not in planned), None)
                 if alternative is None and pcfg.second_view:
                     self._search_views(search, target, views, enter, timings,
-                                       lambda: len(search.trusted) == n_trusted)
+                                       lambda n=n_trusted: len(search.trusted) == n)
                     alternative = next((v for v in search.trusted if v not in planned), None)
                 if alternative is None:
                     return outcome, failure
