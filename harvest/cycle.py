@@ -50,6 +50,7 @@ import numpy as np
 
 from core.errors import ArmError, HarvestError, InputError, NoDepthError, PerceptionError, PlanningError
 from core.transforms import Transform
+from harvest.camera.interface import NoDepthFrameError
 from perception import KEYPOINT_NAMES
 from perception.detector.detection import within_depth
 
@@ -604,7 +605,19 @@ class HarvestCycle:
             camera.extra_source = lambda: {"q_deg": np.degrees(q).tolist(), "X_B_T": X_B_T.to_dict(),
                                            "viewpoint": viewpoint}
         t = time.perf_counter()
-        frame = camera.capture()
+        try:
+            frame = camera.capture()
+        except NoDepthFrameError as exc:
+            if expect_B is None:
+                raise  # the scan view: a camera without depth ends the run (before anything moves closer)
+            # another view, from a new place: that place sees nothing in range (inside the
+            # foliage, into the aisle); this view fails, the next one is tried, and a camera
+            # that has really lost its depth stream stops the run at the next scan view
+            timings["capture_ms"] += (time.perf_counter() - t) * 1e3
+            view = View(viewpoint, q, X_B_T, X_B_C, None)
+            view.error = view.quality_reason = f"no depth in this view: {exc}"
+            enter(State.DETECT, view.error)
+            return view
         timings["capture_ms"] += (time.perf_counter() - t) * 1e3
         view = View(viewpoint, q, X_B_T, X_B_C, frame)
         perceive(view, cell.keypoints, camera, cell.config.perception, expect_B, timings, enter,

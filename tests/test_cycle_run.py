@@ -507,3 +507,38 @@ def test_a_peduncle_out_of_the_image_plane_gets_a_square_on_view(sim_config, tmp
     assert seconds and any(s.startswith("square-on") for s in seconds), seconds
     assert sum(s.startswith("square-on") for s in seconds) == 1  # once per node
     cell.close()
+
+
+def test_a_later_view_without_depth_fails_that_view_and_a_scan_view_without_depth_ends_the_run(sim_config, tmp_path):
+    """A second view from a new place may see nothing in range (inside the foliage): that view
+    fails and the cycle goes on; a scan view without depth is a camera fault and ends the run."""
+    import dataclasses
+
+    from harvest.cycle import CycleAborted
+
+    config, base = sim_config
+    config = config.model_copy(update={"perception": config.perception.model_copy(update={"max_out_of_plane_deg": 1.0})})
+    cell = build_cell(config, base, log_path=tmp_path / "cycles.jsonl", keypoint_source="ground_truth", nodes=2)
+    camera, real_capture, captures = cell.camera, cell.camera.capture, []
+    config_views = config.perception.max_views
+
+    def capture():
+        frame = real_capture()
+        captures.append(len(captures))
+        if len(captures) == 2 or len(captures) > config_views:  # the first node's second view; the second node's scan
+            from harvest.camera.interface import require_depth
+
+            return require_depth(dataclasses.replace(frame, depth_m=np.zeros_like(frame.depth_m)), "test camera")
+        return frame
+
+    camera.capture = capture
+    with CycleLog(cell.log_path) as log:
+        cycle = HarvestCycle(cell, log)
+        with pytest.raises(CycleAborted) as info:
+            cycle.run([cell.targets[HARVESTABLE], cell.targets[0]])
+    first = cycle.results[0]
+    assert first.outcome != Outcome.CAMERA_ERROR and len(first.views) == config_views, first.message
+    assert "no depth in this view" in first.views[1].error and first.views[1].frame is None
+    assert info.value.outcome == Outcome.CAMERA_ERROR and "valid depth" in str(info.value)
+    assert read_log(cell.log_path).records[-1]["aborted"] == Outcome.CAMERA_ERROR.value
+    cell.close()

@@ -14,6 +14,11 @@ class CameraError(HarvestError):
     """The camera could not be opened, delivered no frame, or delivered no depth."""
 
 
+class NoDepthFrameError(CameraError):
+    """A frame came but (nearly) none of its pixels has depth: the stream is off or broken,
+    or the camera looks at nothing in range (e.g. a second view from inside the foliage)."""
+
+
 class Camera(abc.ABC):
     """An RGB-D camera delivering depth aligned to colour, in metres."""
 
@@ -43,7 +48,7 @@ def require_depth(frame: RGBDFrame, source: str, min_valid_share: float = 0.01) 
     """Refuse a frame whose depth is (nearly) empty: the 3D stage would have nothing."""
     share = float(frame.valid_depth.mean())
     if share < min_valid_share:
-        raise CameraError(
+        raise NoDepthFrameError(
             f"{source} delivered a frame with {share:.1%} valid depth (need at least {min_valid_share:.0%}); "
             "check that the depth stream is enabled, the lens is clean and the scene is in range"
         )
