@@ -512,7 +512,7 @@ class HarvestCycle:
             vp, yaw = search.options.pop(0)
             swung = vp in ("swing", "square-on")
             centre = _node_anchor(best, first, pcfg.view_distance_m)
-            around = best.points_B if best.points_B is not None else nominal_node(centre, best)
+            around = _placed_node(best, centre)
             q2 = self._second_view_joints(around, "swing" if swung else vp,
                                           (last.X_B_C if vp == "square-on" else first.X_B_C) if swung else None,
                                           centre, yaw)
@@ -926,6 +926,20 @@ def _node_anchor(best: View, first: View, distance_m: float) -> np.ndarray:
         ray = best.frame.intrinsics.deproject(np.asarray(best.chosen.keypoints_px[1], float)[None, :], 1.0)[0]
         return best.X_B_C.apply(ray / np.linalg.norm(ray) * distance_m)
     return _scan_aim(first, distance_m)
+
+
+def _placed_node(best: View, centre_B) -> dict:
+    """The node [m, B] another view is placed around (a named viewpoint looks at it along its
+    stem-peduncle plane's normal, V1): a trusted estimate as it is; an untrusted one moved so
+    that its N lies at ``centre_B`` (only its 2D N is believed, see :func:`_node_anchor`: a
+    view placed around an occluder's 3D fit looks past the node), keeping its directions;
+    without an estimate, :func:`nominal_node`."""
+    if best.points_B is None:
+        return nominal_node(centre_B, best)
+    if best.quality_ok:
+        return best.points_B
+    shift = np.asarray(centre_B, float) - np.asarray(best.points_B["N"], float)
+    return {k: np.asarray(v, float) + shift for k, v in best.points_B.items()}
 
 
 def nominal_node(centre_B, view: View) -> dict:

@@ -542,3 +542,21 @@ def test_a_later_view_without_depth_fails_that_view_and_a_scan_view_without_dept
     assert info.value.outcome == Outcome.CAMERA_ERROR and "valid depth" in str(info.value)
     assert read_log(cell.log_path).records[-1]["aborted"] == Outcome.CAMERA_ERROR.value
     cell.close()
+
+
+def test_another_view_is_placed_around_a_trusted_estimate_or_an_untrusted_one_moved_to_the_anchor():
+    from core.transforms import Transform
+    from harvest.cycle import View, _placed_node
+
+    X_B_C = Transform(np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]), [0.0, -0.5, 0.3])
+    v = View("V2", np.zeros(6), Transform.identity(), X_B_C, None)
+    N = np.array([0.0, -0.55, 0.4])  # an occluder's fit, 12 cm in front of the node
+    v.points_B = {"N": N, "P": N + [0.04, 0.0, 0.0], "U": N + [0, 0, 0.05], "D": N - [0, 0, 0.05]}
+    centre = np.array([0.0, -0.67, 0.3])
+    moved = _placed_node(v, centre)
+    assert np.allclose(moved["N"], centre) and np.allclose(moved["P"] - moved["N"], [0.04, 0.0, 0.0])
+    assert np.allclose(v.points_B["N"], N)  # the view's own estimate is left as it was
+    v.quality_ok = True
+    assert _placed_node(v, centre) is v.points_B
+    v.points_B = None
+    assert np.allclose(_placed_node(v, centre)["N"], centre)  # no estimate: a nominal node there
