@@ -560,3 +560,27 @@ def test_another_view_is_placed_around_a_trusted_estimate_or_an_untrusted_one_mo
     assert _placed_node(v, centre) is v.points_B
     v.points_B = None
     assert np.allclose(_placed_node(v, centre)["N"], centre)  # no estimate: a nominal node there
+
+
+def test_a_plan_passes_the_arm_s_own_finite_difference_check_at_its_seams(sim_config, tmp_path):
+    """Row 11 node 95 (a bench cycle): entered at the through speed, the cut stroke's first
+    samples differed a little in velocity from the approach's last, and the finite-difference
+    acceleration across the seam (what the arm checks before streaming) was 11.8 rad/s^2 on
+    joint 0, over its 10.5 limit: the arm refused. The planner checks the seams the same way."""
+    from harvest.arm.interface import check_trajectory
+    from harvest.planning.cutpose import NodeKeypoints
+    from harvest.planning.plan import concatenate
+
+    config, base = sim_config
+    config = config.model_copy(update={"sim": config.sim.model_copy(update={"greenhouse_seed": 12})})
+    cell = build_cell(config, base, log_path=tmp_path / "cycles.jsonl", keypoint_source="ground_truth", nodes=25)
+    target = next(t for t in cell.targets if t.node_id == 95)
+    cell.world.set_station(target.X_W_B)
+    node = NodeKeypoints.from_points([-0.00138, -0.64884, 0.30038], [0.03396, -0.63315, 0.32913],
+                                     [-0.00250, -0.64549, 0.34734], [0.00064, -0.65143, 0.25782])
+    start = np.array([0.13581, -2.16915, 1.72233, -0.85737, -0.74109, 1.21620])  # a view's pose
+    plan = cell.planner.plan(node, start, cell.q_drop)
+    segs = {s.name: s for s in plan.segments}
+    for names in (["approach", "cut"], ["retreat", "drop"]):  # streamed as one each (the cycle)
+        check_trajectory(concatenate([segs[n] for n in names])[1], 0.002, cell.robot.joint_limits)
+    cell.close()

@@ -58,3 +58,28 @@ def test_collision_is_found(robot):
     assert not report.collision_ok and "ball" in report.first_violation
     with pytest.raises(CollisionError):
         require_ok(report)
+
+
+def test_a_velocity_mismatch_at_a_seam_is_caught_as_the_arm_would_see_it(robot):
+    """Two joint moves, the second entered at speed: with matching velocities the seam passes;
+    a second move whose samples start 10 % slower (0.08 rad/s: 40 rad/s^2 over one 2 ms step)
+    shows as a finite-difference acceleration over the limit at the seam, in the segment pair
+    and in the whole-trajectory check."""
+    from harvest.planning.checks import fd_acceleration_violation, seam_violation
+    from harvest.planning.plan import concatenate
+
+    lim = robot.joint_limits
+    q0 = np.radians([90, -120, 110, 10, 90, 0])
+    v = np.full(6, 0.8)
+    a = joint_move("a", q0, q0 + 0.3, lim, 0.002, v1=v)
+    b = joint_move("b", a.q[-1], a.q[-1] + 0.6, lim, 0.002, v0=v)
+    assert seam_violation(a, b, lim, 0.002) == ""
+    assert fd_acceleration_violation(concatenate([a, b])[1], 0.002, lim) == ""
+    slow = joint_move("b", a.q[-1], a.q[-1] + 0.6, lim, 0.002, v0=v * 0.9)
+    reason = seam_violation(a, slow, lim, 0.002)
+    assert reason.startswith("the seam a -> b:") and "finite difference" in reason
+    t, q, qd, qdd, _ = concatenate([a, slow])
+    report = check_trajectory(t, q, qd, qdd, lim)
+    assert not report.acceleration_ok and "finite difference" in report.first_violation
+    with pytest.raises(LimitViolationError):
+        require_ok(report)

@@ -1,7 +1,8 @@
 """Checks every sample of a trajectory before anything is sent to the arm.
 
 Vectorised over all samples: joint positions inside the limits, |velocity| and
-|acceleration| within the (speed-scaled) limits, no jump between consecutive samples larger
+|acceleration| within the (speed-scaled) limits, also as finite differences of the positions
+(what the arm interface checks before streaming), no jump between consecutive samples larger
 than the velocity limit allows, and the reported velocity consistent with the positions.
 Collisions: :meth:`harvest.robot.collision.CollisionChecker.check_path`, complete between
 samples by conservative advancement (the bound is stated there).
@@ -66,7 +67,8 @@ def check_trajectory(t: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.ndarr
     v_ratio = float(np.max(np.abs(qd) / limits.velocity))
     a_ratio = float(np.max(np.abs(qdd) / limits.acceleration))
     velocity_ok = v_ratio <= 1.0 + REL_TOL
-    acceleration_ok = a_ratio <= 1.0 + REL_TOL
+    fd_reason = fd_acceleration_violation(q, dt, limits) if len(t) > 1 and np.allclose(np.diff(t), dt) else ""
+    acceleration_ok = a_ratio <= 1.0 + REL_TOL and not fd_reason
     steps = np.abs(np.diff(q, axis=0))
     gaps = np.diff(t)
     if len(gaps) and np.any(gaps <= 0):
@@ -82,6 +84,8 @@ def check_trajectory(t: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.ndarr
     elif not velocity_ok:
         k, j = np.unravel_index(np.argmax(np.abs(qd) / limits.velocity), q.shape)
         first = f"sample {k} (t={t[k]:.3f} s): joint {j + 1} speed {abs(qd[k, j]):.3f} rad/s over the limit"
+    elif not acceleration_ok and fd_reason and a_ratio <= 1.0 + REL_TOL:
+        first = fd_reason
     elif not acceleration_ok:
         k, j = np.unravel_index(np.argmax(np.abs(qdd) / limits.acceleration), q.shape)
         first = f"sample {k} (t={t[k]:.3f} s): joint {j + 1} acceleration {abs(qdd[k, j]):.3f} rad/s^2 over the limit"
@@ -153,6 +157,31 @@ def segment_collisions(seg, checker, from_end: bool = False, swept_cache: dict |
                                 f"{seg.name}: the cutter's swept volume comes within {swept * 1e3:.1f} mm of "
                                 f"{swept_pair.split('-')[-1]} (need {checker.min_clearance * 1e3:.1f} mm)")
     return SegmentCheck(True, checks, clearance, pair, "")
+
+
+def fd_acceleration_violation(q: np.ndarray, dt: float, limits: JointLimits) -> str:
+    """'' when the finite-difference accelerations of samples ``q`` (n, dof) at ``dt`` [s] are
+    within ``limits`` (as the arm interface checks a stream before sending it), else where
+    not. Within a Ruckig segment they are (a second difference averages the acceleration over
+    two steps); at a seam where a segment is entered at speed, a small velocity mismatch between
+    the two segments' samples adds mismatch / dt to it."""
+    if len(q) < 3:
+        return ""
+    acc = np.diff(q, n=2, axis=0) / dt**2
+    over = np.abs(acc) > limits.acceleration * (1 + REL_TOL)
+    if not over.any():
+        return ""
+    i, j = np.argwhere(over)[0]
+    return (f"sample {i + 1}: joint {j} acceleration {acc[i, j]:.2f} rad/s^2 (finite difference) over the limit "
+            f"{limits.acceleration[j]:.2f} rad/s^2")
+
+
+def seam_violation(a, b, limits: JointLimits, dt: float) -> str:
+    """:func:`fd_acceleration_violation` across the seam where segment ``b`` follows ``a``
+    (the shared sample once), '' when within the limits."""
+    q = np.vstack([a.q[-3:], b.q[1:3]])
+    reason = fd_acceleration_violation(q, dt, limits)
+    return f"the seam {a.name} -> {b.name}: {reason}" if reason else ""
 
 
 def segment_limits_ok(seg, limits: JointLimits) -> bool:

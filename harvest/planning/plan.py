@@ -36,7 +36,14 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from core.errors import InputError, PlanningError
-from harvest.planning.checks import CheckReport, check_trajectory, require_ok, segment_collisions, segment_limits_ok
+from harvest.planning.checks import (
+    CheckReport,
+    check_trajectory,
+    require_ok,
+    seam_violation,
+    segment_collisions,
+    segment_limits_ok,
+)
 from harvest.planning.cutpose import CutPose, CutSettings, NodeKeypoints, _failure, _rotate_about, iter_cut_poses
 from harvest.planning.errors import CollisionError, LimitViolationError, OutOfReachError, TrajectoryError
 from harvest.planning.ik import IKSolver
@@ -296,6 +303,11 @@ class Planner:
             cut_seg = build(line_move, "cut", pre_line, lim, s.dt, s_dot0=v, **stroke)
             reason = accept(cut_seg) if cut_seg is not None else stats["build_error"]
             if not reason:
+                # entered at speed, the stroke's first samples can differ a little in velocity
+                # from the approach's last: the arm checks finite differences (stopping at the
+                # pre-cut pose, the next attempt, has no such seam)
+                reason = seam_violation(approach, cut_seg, lim, s.dt)
+            if not reason:
                 through_in = v
                 break
         if reason:
@@ -327,7 +339,7 @@ class Planner:
             # around where the previous drop move collided first
             last = attempt == len(speeds) - 1
             probes = _probes_near(drop, hit) if last and hit is not None and self.probe_joint_moves else ()
-            reason = accept(drop, probes=probes)
+            reason = accept(drop, probes=probes) or seam_violation(retreat, drop, lim, s.dt)
             if reason and stats["where"] >= 0:
                 hit = drop.q[min(int(round(stats["where"] * (len(drop.q) - 1))) + 1, len(drop.q) - 1)]
             if not reason or stats["where"] > 0.5:
