@@ -132,9 +132,10 @@ class PerceptionSection(ConfigModel):
     """an estimated N farther than this from where the camera was aimed (the scan's aim point,
     or the node a second view looks at) is another row's node or no node at all: not trusted,
     never cut. At 300 mm a neighbour on the same plant (150-250 mm away) may still be cut; where
-    the scan aims from a row map good to a few centimetres, set it below the neighbours' spacing
-    (the simulated cell: 60 mm) and the cycle cuts the node it was sent to or none. null: no
-    check. Applies where the depth gate does."""
+    the scan aims from a row map good to a centimetre or two, set it just above the estimates'
+    own spread (the simulated cell, whose map is exact: 30 mm, twice the 99th percentile) and
+    the cycle cuts the node it was sent to or none (not a neighbour, nor a leaf node 50 mm up
+    the stem). null: no check. Applies where the depth gate does."""
     max_pick_offset_mm: float | None = Field(80.0, gt=0.0)
     """a detection whose N lies farther than this across the image from where the camera was
     aimed (measured at the aimed depth) is another node, a neighbour on the same plant

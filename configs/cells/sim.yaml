@@ -27,9 +27,9 @@ perception:
   view_distance_m: 0.5
   view_offset_deg: 45.0
   max_depth_offset_m: 0.2     # a detection this far off the aimed-at depth is another row's node
-  max_aim_offset_mm: 60.0     # an estimated N this far from where the scan aimed is another node: never cut (the
-                              # simulated row map is exact: 99 % of trusted estimates lie within 15 mm of it; the
-                              # neighbours on a plant are 150-250 mm apart, the next row 0.65 m)
+  max_aim_offset_mm: 30.0     # an estimated N this far from where the scan aimed is another node: never cut (the
+                              # simulated row map is exact: 99 % of trusted estimates lie within 15 mm of it; a leaf
+                              # node can sit 50 mm from the peduncle node, the neighbours 150-250 mm, the next row 0.65 m)
   max_pick_offset_mm: 80.0    # a detection this far across the image from the aim point is another node: not chosen
 planning:
   robot: ur5e
