@@ -489,10 +489,11 @@ class HarvestCycle:
 
     def _search_views(self, search: _ViewSearch, target, views: list, enter, timings, wanted: Callable) -> None:
         """Take more views while ``wanted()`` and options and ``perception.max_views`` remain:
-        the other preferred viewpoints around the estimated node, then the first view swung
-        20 and 35 deg either way about it (or, with no estimate, about the point the scan pose
-        aims at; a named viewpoint without an estimate is aimed at a nominal node there, see
-        :func:`nominal_node`). Updates ``search`` (best, trusted, confirmed, skipped)."""
+        the other preferred viewpoints around the estimated node (:func:`_placed_node`), then
+        the first view swung 20 and 35 deg either way about it (or, with no estimate, about the
+        point the scan pose aims at); after a view rejected for an out-of-plane peduncle, first
+        the square-on view (:func:`square_on_yaw`). Updates ``search`` (best, trusted,
+        confirmed, skipped, squared)."""
         pcfg = self.cell.config.perception
         first = views[0]
         if search.options is None:
