@@ -460,27 +460,25 @@ class HarvestCycle:
         # places them, while another view's estimate of the same node plans cleanly (the
         # collision model is the estimate): on a collision or planning failure the other
         # trusted views are planned on, then (while views remain) more views are taken
-        planned: list[View] = []
-        while True:
+        planned = [best]
+
+        def unplanned() -> View | None:
+            return next((v for v in search.trusted if v not in planned), None)
+
+        outcome, result = self._plan(best, views, enter, timings)
+        while outcome is not None:
+            failure = result if len(planned) == 1 else f"{result} (planned on {len(planned)} views' estimates)"
+            if outcome not in (Outcome.COLLISION, Outcome.PLANNING_FAILED) or pcfg.confirm_view:
+                return outcome, failure
+            if unplanned() is None and pcfg.second_view:
+                self._search_views(search, target, views, enter, timings, lambda: unplanned() is None)
+            best = unplanned()
+            if best is None:
+                return outcome, failure
+            enter(State.PLAN, f"again on the {best.viewpoint} view's estimate: {result}")
             planned.append(best)
             outcome, result = self._plan(best, views, enter, timings)
-            if outcome is not None:
-                failure = result if len(planned) == 1 else f"{result} (planned on {len(planned)} views' estimates)"
-                if outcome not in (Outcome.COLLISION, Outcome.PLANNING_FAILED) or pcfg.confirm_view:
-                    return outcome, failure
-                n_trusted = len(search.trusted)
-                alternative = next((v for v in search.trusted if v not in planned), None)
-                if alternative is None and pcfg.second_view:
-                    self._search_views(search, target, views, enter, timings,
-                                       lambda n=n_trusted: len(search.trusted) == n)
-                    alternative = next((v for v in search.trusted if v not in planned), None)
-                if alternative is None:
-                    return outcome, failure
-                enter(State.PLAN, f"again on the {alternative.viewpoint} view's estimate: {result}")
-                best = alternative
-                continue
-            plan, q_start, from_view = result
-            break
+        plan, q_start, from_view = result
         if from_view:
             enter(State.MOVE_TO_SCAN, f"back to the {from_view} view's pose: no cut cycle from here")
             timings["scan_motion_s"] += self._stream_to("back_to_view", q_start)
@@ -512,16 +510,15 @@ class HarvestCycle:
                     search.options.insert(0, ("square-on", yaw))
             vp, yaw = search.options.pop(0)
             swung = vp in ("swing", "square-on")
+            label = f"{vp} {yaw:+.0f} deg" if swung else vp
             centre = _node_anchor(best, first, pcfg.view_distance_m)
-            around = _placed_node(best, centre)
-            q2 = self._second_view_joints(around, "swing" if swung else vp,
-                                          (last.X_B_C if vp == "square-on" else first.X_B_C) if swung else None,
+            q2 = self._second_view_joints(_placed_node(best, centre), "swing" if swung else vp,
+                                          (last if vp == "square-on" else first).X_B_C if swung else None,
                                           centre, yaw)
             if q2 is None:
-                search.skipped.append(f"{vp}{f' {yaw:+.0f} deg' if swung else ''} not reachable")
+                search.skipped.append(f"{label} not reachable")
                 continue
-            enter(State.SECOND_VIEW, f"{vp}{f' {yaw:+.0f} deg' if swung else ''}: "
-                                     f"{best.quality_reason if not best.quality_ok else 'another estimate'}")
+            enter(State.SECOND_VIEW, f"{label}: {best.quality_reason if not best.quality_ok else 'another estimate'}")
             timings["scan_motion_s"] += self._stream_to("second_view", q2)
             v2 = self._look(target.viewpoint if swung else vp, centre, enter, timings, search.origin_B)
             views.append(v2)

@@ -67,8 +67,9 @@ def check_trajectory(t: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.ndarr
     v_ratio = float(np.max(np.abs(qd) / limits.velocity))
     a_ratio = float(np.max(np.abs(qdd) / limits.acceleration))
     velocity_ok = v_ratio <= 1.0 + REL_TOL
+    analytic_acc_ok = a_ratio <= 1.0 + REL_TOL
     fd_reason = fd_acceleration_violation(q, dt, limits) if len(t) > 1 and np.allclose(np.diff(t), dt) else ""
-    acceleration_ok = a_ratio <= 1.0 + REL_TOL and not fd_reason
+    acceleration_ok = analytic_acc_ok and not fd_reason
     steps = np.abs(np.diff(q, axis=0))
     gaps = np.diff(t)
     if len(gaps) and np.any(gaps <= 0):
@@ -84,11 +85,11 @@ def check_trajectory(t: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.ndarr
     elif not velocity_ok:
         k, j = np.unravel_index(np.argmax(np.abs(qd) / limits.velocity), q.shape)
         first = f"sample {k} (t={t[k]:.3f} s): joint {j + 1} speed {abs(qd[k, j]):.3f} rad/s over the limit"
-    elif not acceleration_ok and fd_reason and a_ratio <= 1.0 + REL_TOL:
-        first = fd_reason
-    elif not acceleration_ok:
+    elif not analytic_acc_ok:
         k, j = np.unravel_index(np.argmax(np.abs(qdd) / limits.acceleration), q.shape)
         first = f"sample {k} (t={t[k]:.3f} s): joint {j + 1} acceleration {abs(qdd[k, j]):.3f} rad/s^2 over the limit"
+    elif fd_reason:
+        first = fd_reason
     elif not continuity_ok:
         first = "consecutive samples jump further than the velocity limit allows"
     checks, clearance, pair, collision_ok = 0, float("inf"), "", True
