@@ -102,7 +102,16 @@ class PerceptionSection(ConfigModel):
     max_peduncle_mm: float = Field(90.0, gt=0)
     """an estimated N..P longer than this is implausible (an occluder or background in the fit)"""
     max_out_of_plane_deg: float = Field(40.0, gt=0, le=90.0)
-    """the peduncle pointing this far out of the image plane: a poor view of the node (V1 sees it flat)"""
+    """the peduncle pointing this far out of the image plane: a poor view of the node (V1 sees it
+    flat), unless its depth leaves N continuously (``slanted_peduncle_deg``)"""
+    slanted_peduncle_deg: float | None = Field(60.0, gt=0, le=90.0)
+    """(improved method) up to this far out of the image plane a peduncle is still trusted when
+    at least ``min_connected_share`` of its band is depth-connected to N
+    (``LineQuality.connected``): a slanted peduncle whose depth leaves the node continuously is
+    measured as well as one across the image, while a fit that slants because it lies on an
+    occluder jumps away from N's depth (its connected share is near 0). null: none beyond
+    ``max_out_of_plane_deg``"""
+    min_connected_share: float = Field(0.3, ge=0.0, le=1.0)
     min_peduncle_image_mm: float = Field(10.0, ge=0.0)
     """N..P across the image shorter than this (at N's depth) is a peduncle seen end-on: its depth
     profile cannot be told from this view (the few pixels between N and P see the stem)"""
@@ -147,6 +156,13 @@ class PerceptionSection(ConfigModel):
     camera is aimed at is another row's node (the paper's section 4.2: depth tells the
     background apart) and is not chosen; null: no depth gate. Applies to second views and to
     scan views of ``scan.kind: sim_row`` on an eye-in-hand camera, whose aim is known."""
+
+    @model_validator(mode="after")
+    def _slant(self) -> PerceptionSection:
+        if self.slanted_peduncle_deg is not None and self.slanted_peduncle_deg < self.max_out_of_plane_deg:
+            raise ValueError(f"slanted_peduncle_deg ({self.slanted_peduncle_deg:g}) must be >= max_out_of_plane_deg "
+                             f"({self.max_out_of_plane_deg:g}), or null to trust no peduncle beyond it")
+        return self
 
 
 class PlanningSection(ConfigModel):

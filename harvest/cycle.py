@@ -792,7 +792,7 @@ def perceive(view: View, keypoints, camera, pc, expect_B=None, timings: dict | N
         if off_mm > pc.max_aim_offset_mm:
             reasons.append(f"N is {off_mm:.0f} mm from where the camera was aimed (> {pc.max_aim_offset_mm:.0f} mm): "
                            "another row's node or no node")
-    reasons += plausibility(view.pose.points_C, X_B_C, pc)
+    reasons += plausibility(view.pose.points_C, X_B_C, pc, peduncle_connected(view.pose))
     reasons += depth_consistency(view.pose, pc)
     kp = np.asarray(view.chosen.keypoints_px, float)
     across_mm = float(np.linalg.norm(kp[3] - kp[1])) * float(view.pose.points_C[1][2]) / intr.fx * 1e3
@@ -802,6 +802,11 @@ def perceive(view: View, keypoints, camera, pc, expect_B=None, timings: dict | N
     view.quality_ok = not reasons
     view.quality_reason = "; ".join(reasons) or "ok"
     return view
+
+
+def peduncle_connected(pose) -> float:
+    """The share of the peduncle's band depth-connected to N (improved method), else NaN."""
+    return next((float(line.connected) for line in pose.lines if line.name == "peduncle"), float("nan"))
 
 
 def fit_residual_m(pose) -> float:
@@ -873,9 +878,11 @@ def square_on_yaw(view: View, max_out_of_plane_deg: float, max_yaw_deg: float = 
     return best[0]
 
 
-def plausibility(points_C, X_B_C, pc) -> list[str]:
+def plausibility(points_C, X_B_C, pc, connected: float = float("nan")) -> list[str]:
     """Reasons why an estimated node (U, N, D, P in C) is not to be trusted: an implausibly long
-    peduncle, a peduncle seen end-on (far out of the image plane), a stem far from vertical."""
+    peduncle, a peduncle seen end-on (far out of the image plane) unless it is slanted with its
+    depth connected to N's (``connected``: the share of its band depth-connected to N, see
+    :class:`perception.pose3d.LineQuality`; NaN for the paper's method), a stem far from vertical."""
     U, N, D, P = (np.asarray(p, float) for p in points_C)
     reasons = []
     ped = P - N
@@ -884,8 +891,14 @@ def plausibility(points_C, X_B_C, pc) -> list[str]:
         reasons.append(f"peduncle {length * 1e3:.0f} mm > {pc.max_peduncle_mm:.0f} mm")
     if length > 1e-6:
         out = float(np.degrees(np.arcsin(min(1.0, abs(ped[2]) / length))))
-        if out > pc.max_out_of_plane_deg:
-            reasons.append(f"peduncle {out:.0f} deg out of the image plane > {pc.max_out_of_plane_deg:.0f} deg")
+        slant = pc.slanted_peduncle_deg
+        if out > pc.max_out_of_plane_deg and not (
+                slant is not None and out <= slant and np.isfinite(connected) and connected >= pc.min_connected_share):
+            why = f"peduncle {out:.0f} deg out of the image plane > {pc.max_out_of_plane_deg:.0f} deg"
+            if slant is not None and out <= slant and np.isfinite(connected):
+                why += (f" and only {connected:.0%} of it depth-connected to N (< {pc.min_connected_share:.0%}): "
+                        "the fit may lie on an occluder")
+            reasons.append(why)
     stem = X_B_C.apply_vector(U - D)
     if np.linalg.norm(stem) > 1e-6:
         tilt = float(np.degrees(np.arccos(min(1.0, abs(stem[2]) / np.linalg.norm(stem)))))

@@ -70,6 +70,14 @@ def test_a_value_out_of_range_is_reported(tmp_path):
         load_cell_config(_write(tmp_path, data))
 
 
+def test_a_slant_limit_below_the_out_of_plane_limit_is_reported(tmp_path):
+    data = _sim_data()
+    data["perception"]["max_out_of_plane_deg"] = 50.0
+    data["perception"]["slanted_peduncle_deg"] = 45.0
+    with pytest.raises(ConfigError, match=r"slanted_peduncle_deg \(45\) must be >= max_out_of_plane_deg \(50\)"):
+        load_cell_config(_write(tmp_path, data))
+
+
 def test_missing_calibration(tmp_path):
     data = _sim_data()
     data["calibration"]["file"] = str(tmp_path / "nope.yaml")

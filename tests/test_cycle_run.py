@@ -244,6 +244,37 @@ def test_a_peduncle_seen_end_on_or_a_fit_the_camera_sees_through_is_not_trusted(
     assert not looks[2].quality_ok and "sees through the fitted down" in looks[2].quality_reason
 
 
+def test_a_slanted_peduncle_is_trusted_when_its_depth_leaves_the_node_continuously(sim_config):
+    """A peduncle 50 deg out of the image plane, seen with clean depth, is measured well: it is
+    trusted up to ``slanted_peduncle_deg`` when its band is depth-connected to N, and not at all
+    with that disabled; a slanted fit whose band is not connected to N (an occluder's) is not."""
+    from test_perception_pose3d import make_scene
+
+    from core.transforms import Transform
+    from harvest.cycle import View, peduncle_connected, perceive, plausibility
+
+    pc = sim_config[0].perception
+    X_B_C = Transform(np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]), [0.0, 0.0, 0.0])
+    frame, kp, box, points = make_scene(alpha_up_deg=80.0, out_of_plane_deg=50.0, tilt_deg=0.0)
+    looks = {}
+    for name, section in (("default", pc), ("off", pc.model_copy(update={"slanted_peduncle_deg": None}))):
+        view = View("V1", np.zeros(6), Transform.identity(), X_B_C, frame)
+        looks[name] = perceive(view, _Keypoints(kp, box), None, section)
+    assert looks["default"].quality_ok, looks["default"].quality_reason
+    assert peduncle_connected(looks["default"].pose) >= pc.min_connected_share
+    ped = looks["default"].pose.points_C[3] - looks["default"].pose.points_C[1]
+    truth = points[3] - points[1]
+    assert np.degrees(np.arccos(ped @ truth / np.linalg.norm(ped) / np.linalg.norm(truth))) < 5.0
+    assert not looks["off"].quality_ok and "out of the image plane" in looks["off"].quality_reason
+    est = looks["default"].pose.points_C
+    assert plausibility(est, X_B_C, pc, connected=0.9) == []
+    occluder = plausibility(est, X_B_C, pc, connected=0.0)
+    assert len(occluder) == 1 and "depth-connected to N" in occluder[0]
+    assert plausibility(est, X_B_C, pc) and "out of the image plane" in plausibility(est, X_B_C, pc)[0]  # paper: NaN
+    steep = pc.model_copy(update={"slanted_peduncle_deg": 45.0})
+    assert plausibility(est, X_B_C, steep, connected=1.0)  # beyond the slant limit
+
+
 def test_depth_gate_drops_another_row_s_node_and_keeps_one_without_depth():
     from core.camera import CameraIntrinsics
     from core.frame import RGBDFrame
@@ -500,7 +531,7 @@ def test_a_peduncle_out_of_the_image_plane_gets_a_square_on_view(sim_config, tmp
     """With the out-of-plane limit at 1 deg every estimate is 'out of the image plane': the
     next view turns the camera about the node towards the peduncle's broadside."""
     config, base = sim_config
-    config = config.model_copy(update={"perception": config.perception.model_copy(update={"max_out_of_plane_deg": 1.0})})
+    config = config.model_copy(update={"perception": config.perception.model_copy(update={"max_out_of_plane_deg": 1.0, "slanted_peduncle_deg": None})})
     cell = build_cell(config, base, log_path=tmp_path / "cycles.jsonl", keypoint_source="ground_truth", nodes=2)
     r = HarvestCycle(cell, None).run([cell.targets[HARVESTABLE]])[0]
     seconds = [t["text"] for t in r.transitions if t["state"] == State.SECOND_VIEW.value]
@@ -517,7 +548,7 @@ def test_a_later_view_without_depth_fails_that_view_and_a_scan_view_without_dept
     from harvest.cycle import CycleAborted
 
     config, base = sim_config
-    config = config.model_copy(update={"perception": config.perception.model_copy(update={"max_out_of_plane_deg": 1.0})})
+    config = config.model_copy(update={"perception": config.perception.model_copy(update={"max_out_of_plane_deg": 1.0, "slanted_peduncle_deg": None})})
     cell = build_cell(config, base, log_path=tmp_path / "cycles.jsonl", keypoint_source="ground_truth", nodes=2)
     camera, real_capture, captures = cell.camera, cell.camera.capture, []
     config_views = config.perception.max_views
