@@ -752,12 +752,9 @@ def perceive(view: View, keypoints, camera, pc, expect_B=None, timings: dict | N
     view.chosen = choose(cands, expect_px, keypoints.min_score)
     timings["detect_ms"] += (time.perf_counter() - t) * 1e3
     if view.chosen is None:
-        view.error = "no node in the image"
-        view.quality_reason = "no node detected"
-        if elsewhere:
-            view.quality_reason = view.error = (
-                f"no node within {pc.max_pick_offset_mm:.0f} mm of where the camera was aimed ({elsewhere} farther "
-                "away: other nodes, not chosen; perception.max_pick_offset_mm)")
+        view.quality_reason = view.error = "no node in the image" if not elsewhere else (
+            f"no node within {pc.max_pick_offset_mm:.0f} mm of where the camera was aimed ({elsewhere} farther "
+            "away: other nodes, not chosen; perception.max_pick_offset_mm)")
         return view
     enter(State.LIFT_3D, f"score {view.chosen.score:.2f}")
     t = time.perf_counter()

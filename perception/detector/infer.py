@@ -71,20 +71,19 @@ class Detector:
         inference = self.config.inference.model_copy(update=changes)
         return Detector(self.model, self.config.model_copy(update={"inference": inference}), self.device, self.source)
 
-    def _tensor(self, image: np.ndarray) -> tuple[torch.Tensor, float]:
+    def _tensor(self, image: np.ndarray) -> torch.Tensor:
         """Image tensor, downscaled with cv2's area filter (as in training) when its short
-        side exceeds the model's min_size, and the scale used."""
+        side exceeds the model's min_size (detections are scaled back by the shapes)."""
         img = np.asarray(image)
         if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
             raise InputError(f"detect needs an (H, W, 3) uint8 RGB image, got {img.shape} {img.dtype}")
-        scale = 1.0
         short = self.config.model.min_size
         if min(img.shape[:2]) > short:
             import cv2
 
             scale = short / min(img.shape[:2])
             img = cv2.resize(img, (round(img.shape[1] * scale), round(img.shape[0] * scale)), interpolation=cv2.INTER_AREA)
-        return torch.from_numpy(np.ascontiguousarray(img.transpose(2, 0, 1))).to(self.device).float() / 255.0, scale
+        return torch.from_numpy(np.ascontiguousarray(img.transpose(2, 0, 1))).to(self.device).float() / 255.0
 
     @torch.inference_mode()
     def detect_batch(self, images: list[np.ndarray], keep: str | None = None,
@@ -104,19 +103,18 @@ class Detector:
                     raise InputError(f"the depth image is {np.shape(dm)[1]}x{np.shape(dm)[0]} but the colour image "
                                      f"{np.shape(im)[1]}x{np.shape(im)[0]}: align the depth to the colour image first")
         thr = self.config.inference.score_threshold if score_threshold is None else score_threshold
-        prepared = [self._tensor(im) for im in images]
+        tensors = [self._tensor(im) for im in images]
         flip = self.config.inference.flip_test
-        tensors = [t for t, _ in prepared]
         outputs = self.model(tensors)
         if flip:  # a second call: on a 2-core CPU faster than one batch of both (170 against 196 ms)
             outputs = list(outputs) + list(self.model([t.flip(-1) for t in tensors]))
         result = []
-        for i_img, (t, _scale) in enumerate(prepared):
+        for i_img, t in enumerate(tensors):
             sx = images[i_img].shape[1] / t.shape[2]
             sy = images[i_img].shape[0] / t.shape[1]
             dets = _detections(outputs[i_img], sx, sy)
             if flip:
-                mirrored = _detections(outputs[len(prepared) + i_img], sx, sy, mirror_width=t.shape[2])
+                mirrored = _detections(outputs[len(tensors) + i_img], sx, sy, mirror_width=t.shape[2])
                 dets = merge_flipped(dets, mirrored)
             dets = [d for d in dets if d.score >= thr]
             h, w = images[i_img].shape[:2]
