@@ -31,6 +31,9 @@ perception:
                               # simulated row map is exact: 99 % of trusted estimates lie within 15 mm of it; a leaf
                               # node can sit 50 mm from the peduncle node, the neighbours 150-250 mm, the next row 0.65 m)
   max_pick_offset_mm: 80.0    # a detection this far across the image from the aim point is another node: not chosen
+  max_out_of_plane_deg: 40.0  # a peduncle slanted further out of the image plane is a poor view of it, unless
+  slanted_peduncle_deg: 60.0  # ... up to this far, min_connected_share of its band is depth-connected to N
+  min_connected_share: 0.3    #     (an occluder's fit slants away from N's depth: 0-10 % connected)
 planning:
   robot: ur5e
   cutter: default

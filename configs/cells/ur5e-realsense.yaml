@@ -30,6 +30,9 @@ perception:
   max_depth_offset_m: 0.2     # a detection this far off the aimed-at depth is another row's node
   max_aim_offset_mm: 300.0    # an estimated N this far from the aim point is another row's node: never cut
   max_pick_offset_mm: 80.0    # a detection this far across the image from the aim point is another node: not chosen
+  max_out_of_plane_deg: 40.0  # a peduncle slanted further out of the image plane is a poor view of it, unless
+  slanted_peduncle_deg: 60.0  # ... up to this far, min_connected_share of its band is depth-connected to N
+  min_connected_share: 0.3    #     (an occluder's fit slants away from N's depth: 0-10 % connected)
 planning:
   robot: ur5e
   cutter: default
