@@ -888,14 +888,15 @@ def plausibility(points_C, X_B_C, pc, connected: float = float("nan")) -> list[s
         reasons.append(f"peduncle {length * 1e3:.0f} mm > {pc.max_peduncle_mm:.0f} mm")
     if length > 1e-6:
         out = float(np.degrees(np.arcsin(min(1.0, abs(ped[2]) / length))))
-        slant = pc.slanted_peduncle_deg
-        if out > pc.max_out_of_plane_deg and not (
-                slant is not None and out <= slant and np.isfinite(connected) and connected >= pc.min_connected_share):
-            why = f"peduncle {out:.0f} deg out of the image plane > {pc.max_out_of_plane_deg:.0f} deg"
-            if slant is not None and out <= slant and np.isfinite(connected):
-                why += (f" and only {connected:.0%} of it depth-connected to N (< {pc.min_connected_share:.0%}): "
-                        "the fit may lie on an occluder")
-            reasons.append(why)
+        if out > pc.max_out_of_plane_deg:
+            # within the slant limit, with a measured depth connection (improved method)
+            slanted = pc.slanted_peduncle_deg is not None and out <= pc.slanted_peduncle_deg and np.isfinite(connected)
+            if not (slanted and connected >= pc.min_connected_share):
+                why = f"peduncle {out:.0f} deg out of the image plane > {pc.max_out_of_plane_deg:.0f} deg"
+                if slanted:
+                    why += (f" and only {connected:.0%} of it depth-connected to N (< {pc.min_connected_share:.0%}): "
+                            "the fit may lie on an occluder")
+                reasons.append(why)
     stem = X_B_C.apply_vector(U - D)
     if np.linalg.norm(stem) > 1e-6:
         tilt = float(np.degrees(np.arccos(min(1.0, abs(stem[2]) / np.linalg.norm(stem)))))
