@@ -9,7 +9,8 @@ from harvest.planning.checks import check_trajectory, require_ok
 from harvest.planning.errors import CollisionError, LimitViolationError
 from harvest.planning.trajectory import joint_move
 from harvest.robot import RobotModel
-from harvest.robot.collision import CollisionChecker, Sphere
+from harvest.robot.collision import CollisionChecker
+from harvest.robot.obstacles import Sphere
 
 
 @pytest.fixture(scope="module")

@@ -22,7 +22,8 @@ from harvest.planning.errors import NodeGeometryError, OutOfReachError
 from harvest.planning.ik import IKSolver
 from harvest.planning.plan import scan_configuration
 from harvest.robot import RobotModel
-from harvest.robot.collision import CollisionChecker, Cylinder, Floor
+from harvest.robot.collision import CollisionChecker
+from harvest.robot.obstacles import Cylinder, Floor
 from harvest_core.errors import InputError
 
 
@@ -171,7 +172,7 @@ def test_tilted_margins_couple_angle_and_position(robot):
 def test_upper_bounds_never_below_the_exact_tool_clearance(robot):
     """The vectorised screen only rejects poses that collide: its bound is never below coal's
     distance (to its tolerance), and it is tight where it matters (below the clearance)."""
-    from harvest.robot.collision import Sphere
+    from harvest.robot.obstacles import Sphere
 
     checker = CollisionChecker(robot, (Cylinder((0.0, -0.6, 0.4), (0, 0, 1), 0.006, 0.3, "stem"),
                                        Cylinder((0.0, -0.6, 0.2), (0.2, 0, 1), 0.006, 0.3, "stem_below"),

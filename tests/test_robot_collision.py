@@ -7,7 +7,8 @@ import pinocchio as pin
 import pytest
 
 from harvest.robot import RobotModel
-from harvest.robot.collision import CollisionChecker, Cylinder, Floor, Sphere, set_obstacle_pose
+from harvest.robot.collision import CollisionChecker, set_obstacle_pose
+from harvest.robot.obstacles import Cylinder, Floor, Sphere
 from harvest_core.transforms import Transform
 
 

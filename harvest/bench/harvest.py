@@ -128,7 +128,7 @@ def true_scene_obstacles(greenhouse, node, X_W_B) -> tuple:
     within :data:`TRUE_SCENE_RADIUS_M` of N. Names: ``true_stem``, ``true_truss`` (this node's
     fruits), ``neighbour_stem``, ``neighbour_truss``, ``neighbour_peduncle``. (The node's own
     peduncle is what the cutter's gap holds: it is left out.)"""
-    from harvest.robot.collision import Cylinder, Sphere
+    from harvest.robot.obstacles import Cylinder, Sphere
 
     X_B_W = X_W_B.inverse()
     N_W = np.asarray(node.N, float)

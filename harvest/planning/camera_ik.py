@@ -48,7 +48,8 @@ _CHECKERS: dict = {}
 
 
 def _self_free(robot, q) -> bool:
-    from harvest.robot.collision import CollisionChecker, Floor
+    from harvest.robot.collision import CollisionChecker
+    from harvest.robot.obstacles import Floor
 
     key = id(robot)
     if key not in _CHECKERS:

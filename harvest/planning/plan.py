@@ -59,7 +59,8 @@ from harvest.planning.errors import CollisionError, LimitViolationError, OutOfRe
 from harvest.planning.ik import IKSolver
 from harvest.planning.trajectory import Segment, hold, joint_move, line_move, line_path, reversed_path
 from harvest.robot import RobotModel
-from harvest.robot.collision import CollisionChecker, Cylinder, Floor, Sphere, _frame_z_to, set_obstacle_pose
+from harvest.robot.collision import CollisionChecker, set_obstacle_pose
+from harvest.robot.obstacles import Cylinder, Floor, Sphere, _frame_z_to
 from harvest_core.errors import InputError, PlanningError
 
 
