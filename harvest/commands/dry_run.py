@@ -315,7 +315,7 @@ def run(args) -> int:
         report = write_report(out, "harvest dry-run", results, robot, planner.limits, summary,
                               "Offline: nothing was sent to a robot.", pictures=not args.no_pictures)
     if recording is not None:
-        from harvest.interop.mcap_log import record_dry_run
+        from harvest.interop.mcap_cycle import record_dry_run
 
         with recording as rec:
             record_dry_run(rec, results, samples, robot, calibration)

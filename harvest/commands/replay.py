@@ -157,7 +157,7 @@ def run(args) -> int:
         Path(args.json).write_text(json.dumps(rows, indent=1))
         print(f"wrote {args.json}")
     if recording is not None:
-        from harvest.interop.mcap_log import record_replay
+        from harvest.interop.mcap_cycle import record_replay
 
         with recording as rec:
             record_replay(rec, cycles, rows, [plan for _, plan in out])

@@ -100,7 +100,7 @@ def recorded_cycle(cell, log, progress, recording, keep_frames: bool = False):
 
     if recording is None:
         return HarvestCycle(cell, log, progress, keep_frames=keep_frames)
-    from harvest.interop.mcap_log import CycleRecorder, chain
+    from harvest.interop.mcap_live import CycleRecorder, chain
 
     recorder = CycleRecorder(recording, cell, keep_frames=keep_frames)
     cycle = HarvestCycle(cell, log, chain(progress, recorder.on_event), keep_frames=True)

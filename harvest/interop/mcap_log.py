@@ -32,6 +32,9 @@ topic                              schema                      what
 Timestamps (log time and every message's own ``timestamp``) are nanoseconds since the Unix
 epoch: the wall clock of a run; a frame's capture time in a dry-run (its recording's time, or
 one second apart when the dataset has none); the logged time of a replayed cycle.
+
+What a cycle becomes in the file, and dry-runs and replays, are :mod:`.mcap_cycle`; a run
+recorded as it happens is :mod:`.mcap_live`.
 """
 
 from __future__ import annotations
@@ -39,7 +42,6 @@ from __future__ import annotations
 import functools
 import os
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -47,7 +49,7 @@ import numpy as np
 from harvest_core import frames
 from harvest_core.errors import InputError
 from harvest_core.optional import require
-from harvest_core.transforms import Transform, rotation_from_axes
+from harvest_core.transforms import Transform
 
 TOPICS = {
     "tf": "/tf", "joints": "/joint_states", "image": "/camera/color/image", "info": "/camera/color/camera_info",
@@ -111,7 +113,8 @@ class McapRecording:
         self._channels: dict = {}
         self.counts: dict[str, int] = {}
         self.before_close: list = []
-        """called first by :meth:`close` (a :class:`CycleRecorder` finishes what it was handed)"""
+        """called first by :meth:`close` (a :class:`harvest.interop.mcap_live.CycleRecorder` finishes what it
+        was handed)"""
         self.check()
 
     def check(self) -> None:
@@ -325,270 +328,6 @@ class McapRecording:
         self._log("trajectory", m.SceneUpdate(entities=[entity]), t_ns)
 
 
-# ---------------------------------------------------------------------- the arm's frames
-class ArmFrames:
-    """The TF tree of the arm at joints ``q``: base -> shoulder_link -> ... -> wrist_3_link ->
-    flange -> tool0 (the URDF's joints, ur_description's names), base -> base_link, tool0 ->
-    cutter_tcp, the camera (tool0 -> camera_color_optical_frame eye-in-hand, base -> ... eye-to-hand),
-    world -> base when the station is known, and whatever :attr:`extra` holds (node, cut pose)."""
-
-    def __init__(self, robot, calibration=None):
-        from harvest.robot.urdf import LINK_NAMES, fixed_frames
-
-        self.robot = robot
-        self.links = LINK_NAMES
-        self._data = robot.model.createData()  # the robot's own Data may be in use elsewhere
-        self.static = [(p, c, Transform.from_matrix(X)) for _, p, c, X in fixed_frames(robot.config)]
-        if robot.cutter is not None:
-            self.static.append((frames.TOOL0, frames.CUTTER_TCP, robot.X_T_K))
-        if calibration is not None:
-            parent = frames.TOOL0 if calibration.mounting == "eye_in_hand" else frames.BASE
-            self.static.append((parent, frames.CAMERA_OPTICAL, calibration.X_camera))
-        self.X_W_B: Transform | None = None
-        self.extra: dict[str, tuple[str, Transform]] = {}
-
-    def at(self, q) -> list[tuple[str, str, Transform]]:
-        import pinocchio as pin
-
-        model = self.robot.model
-        pin.forwardKinematics(model, self._data, np.asarray(q, float))
-        items = [(self.links[j - 1], self.links[j], Transform.from_matrix(self._data.liMi[j].homogeneous))
-                 for j in range(1, model.njoints)]
-        items += self.static
-        if self.X_W_B is not None:
-            items.append((frames.WORLD, frames.BASE, self.X_W_B))
-        items += [(parent, child, X) for child, (parent, X) in self.extra.items()]
-        return items
-
-
-def node_frame(points_B: dict) -> Transform | None:
-    """X_B_N from base-frame keypoints: origin N, +Z up the stem (D -> U), +X toward the peduncle."""
-    try:
-        N, P, U, D = (np.asarray(points_B[k], float) for k in "NPUD")
-        return Transform(rotation_from_axes(z=U - D, x=P - N), N)
-    except (InputError, KeyError):
-        return None
-
-
-def record_view(rec: McapRecording, arm: ArmFrames, t_ns: int, view, joints: bool) -> None:
-    """One capture: TF (and the joints, when ``joints``), the image, its camera info, the
-    detections, the point cloud and the node pose."""
-    if joints:
-        rec.joint_states(t_ns, view.q)
-    if view.points_B is not None:
-        X_B_N = view.X_B_C @ view.pose.X_C_N if view.pose is not None else node_frame(view.points_B)
-        if X_B_N is not None:
-            arm.extra[frames.NODE] = (frames.BASE, X_B_N)
-            rec.pose("node", t_ns, X_B_N)
-    rec.transforms(t_ns, arm.at(view.q))
-    if view.frame is not None:
-        rec.image(t_ns, view.frame)
-        shown = view.candidates[:5]
-        if view.chosen is not None and not any(c is view.chosen for c in shown):
-            shown = [*shown, view.chosen]
-        rec.annotations(t_ns, shown, view.chosen)
-        rec.point_cloud(t_ns, view.frame)
-
-
-def record_plan(rec: McapRecording, arm: ArmFrames, t_ns: int, plan) -> None:
-    """A plan: the cut pose (pose, TF frame cut_pose), its margins, the planned path, the summary."""
-    arm.extra[frames.CUT_POSE] = (frames.BASE, plan.cut_pose.cut)
-    rec.pose("cut", t_ns, plan.cut_pose.cut)
-    rec.json("margins", t_ns, plan.cut_pose.margins.to_dict())
-    d = plan.to_dict()
-    rec.json("plan", t_ns, {k: d[k] for k in ("segments", "duration_s", "waypoints_rad", "through_speed_m_s", "dt_s")}
-             | {"checks": d["checks"], "cut_distance_m": d["cut_pose"]["cut_distance_m"]})
-    rec.trajectory(t_ns, arm.robot, plan)
-
-
-def outcome_level(outcome) -> str:
-    value = getattr(outcome, "value", str(outcome))
-    if value in ("harvested", "planned"):
-        return "info"
-    return "error" if getattr(outcome, "ends_run", False) else "warning"
-
-
-def record_offline(rec: McapRecording, arm: ArmFrames, t_ns: int, result) -> None:
-    """A dry-run result (one frame): its view(s), plan and outcome, all at ``t_ns``."""
-    for view in result.views:
-        record_view(rec, arm, t_ns, view, joints=True)
-    if result.plan is not None:
-        record_plan(rec, arm, t_ns, result.plan)
-        rec.transforms(t_ns, arm.at(result.views[-1].q if result.views else result.plan.q[0]))
-    rec.log(t_ns, f"{result.outcome.value}: {result.message}", name=result.target.name,
-            level=outcome_level(result.outcome))
-
-
-def frame_time_ns(sample, frame, index: int, start_ns: int) -> int:
-    """A frame's time for the recording: its recording's epoch time when it has one (after
-    2001), else ``start_ns`` + ``index`` seconds."""
-    for t in (getattr(sample, "extra", {}).get("timestamp_s"), getattr(frame, "timestamp_s", None)):
-        if t is not None and float(t) > 1e9:
-            return int(round(float(t) * 1e9))
-    return start_ns + index * 1_000_000_000
-
-
-# ---------------------------------------------------------------------- a run, live
-class _RecordingArm:
-    """The cell's arm, passed through; what was sent to it is recorded: every streamed joint
-    trajectory (its samples at their times, TF every :data:`TF_EVERY`-th) and the cutter output."""
-
-    def __init__(self, arm, recorder: CycleRecorder):
-        object.__setattr__(self, "_arm", arm)
-        object.__setattr__(self, "_recorder", recorder)
-
-    def __getattr__(self, name):
-        return getattr(self._arm, name)
-
-    def __setattr__(self, name, value):
-        setattr(self._arm, name, value)
-
-    def stream_joint_trajectory(self, samples, dt: float = 0.002, *args, **kwargs):
-        rec = self._recorder
-        t0, w0 = rec.clock(), time.perf_counter_ns()
-        out = self._arm.stream_joint_trajectory(samples, dt, *args, **kwargs)
-        # an arm faster than real time (the simulated one): the recording's clock runs on with the motion
-        rec.offset_ns += max(0, int(round((len(samples) - 1) * dt * 1e9)) - (time.perf_counter_ns() - w0))
-        rec.streamed(t0, samples, dt)
-        return out
-
-    def set_cutter(self, closed: bool) -> None:
-        self._arm.set_cutter(closed)
-        self._recorder._guard(self._recorder.rec.cutter, self._recorder.clock(), closed)
-
-
-class CycleRecorder:
-    """Records a :class:`harvest.cycle.HarvestCycle` run into ``rec``: wraps ``cell.arm``
-    (:class:`_RecordingArm`), logs every transition (:meth:`on_event`, chain it with the
-    progress line) and, at the end of each cycle, its views (at their capture times) and plan
-    (at its planning time). ``keep_frames=False`` drops each view's images once recorded (run
-    the cycle with ``keep_frames=True`` so that they are there to record).
-
-    Times are the wall clock plus the motion a simulated arm did faster than real time
-    (:meth:`clock`): a stream's samples lie ``dt`` apart from when it started, and what
-    happens after it comes after its last sample, on any arm."""
-
-    def __init__(self, rec: McapRecording, cell, keep_frames: bool = False):
-        self.rec, self.cell, self.keep_frames = rec, cell, keep_frames
-        self.arm_frames = ArmFrames(cell.robot, cell.calibration)
-        self.cycle = None
-        self._captures: list[int] = []
-        self._plan_ns: int | None = None
-        self._index: int | None = None
-        self.failures = 0
-        self.offset_ns = 0
-        self._thread = None
-        rec.before_close.append(self.drain)
-        cell.arm = _RecordingArm(cell.arm, self)
-
-    def attach(self, cycle) -> None:
-        self.cycle = cycle
-
-    def clock(self) -> int:
-        """The recording's time [ns since the epoch]."""
-        return now_ns() + self.offset_ns
-
-    def _guard(self, fn, *args) -> None:
-        """Hand ``fn(*args)`` to the recording thread: the cycle never waits for the recording
-        (images to encode, thousands of joint samples to log). A recording that fails must not
-        stop the arm or end the run: the first failure is printed, later ones are counted."""
-        if self._thread is None:
-            import queue
-            import threading
-
-            self._queue = queue.SimpleQueue()
-            self._thread = threading.Thread(target=self._work, name="mcap-recording", daemon=True)
-            self._thread.start()
-        self._queue.put((fn, args))
-
-    def _work(self) -> None:
-        while True:
-            job = self._queue.get()
-            if job is None:
-                return
-            fn, args = job
-            try:
-                fn(*args)
-            except Exception as exc:  # noqa: BLE001 - whatever the recording does, the cycle goes on
-                self.failures += 1
-                if self.failures == 1:
-                    import sys
-
-                    print(f"\nwarning: the --mcap recording failed ({type(exc).__name__}: {exc}); the run goes on, "
-                          "the recording misses what failed", file=sys.stderr)
-
-    def drain(self) -> None:
-        """Wait until everything handed to the recording thread is recorded (before closing)."""
-        if self._thread is not None:
-            self._queue.put(None)
-            self._thread.join()
-            self._thread = None
-
-    def streamed(self, t0_ns: int, samples, dt: float) -> None:
-        self._guard(self._streamed, t0_ns, np.array(samples, float), dt)
-
-    def on_event(self, index: int, total: int, name: str, state: str, text: str) -> None:
-        results = getattr(self.cycle, "results", None)
-        res = results[-1] if total < 0 and results and results[-1].index == index else None
-        self.rec.keep()  # a cycle has begun: the recording stays, whatever happens next
-        self._guard(self._on_event, index, total, name, state, text, self.clock(), res)
-
-    def _streamed(self, t0_ns: int, samples, dt: float) -> None:
-        q = np.asarray(samples, float)
-        step = int(round(dt * 1e9))
-        for i, qi in enumerate(q):
-            t = t0_ns + i * step
-            self.rec.joint_states(t, qi)
-            if i % TF_EVERY == 0 or i == len(q) - 1:
-                self.rec.transforms(t, self.arm_frames.at(qi))
-
-    def _on_event(self, index: int, total: int, name: str, state: str, text: str, t: int, res) -> None:
-        if index != self._index:
-            self._index, self._captures, self._plan_ns = index, [], None
-            self.arm_frames.extra.clear()
-            target = next((x for x in self.cell.targets if x.name == name), None)  # (run() may be given others)
-            if getattr(target, "X_W_B", None) is not None:
-                self.arm_frames.X_W_B = target.X_W_B
-        if total >= 0:
-            if state == "capture":
-                self._captures.append(t)
-            elif state == "plan":
-                self._plan_ns = t
-            self.rec.log(t, f"{state}" + (f": {text}" if text else ""), name=name, level="info")
-            return
-        # the end of a cycle: its outcome, views and plan
-        self.rec.log(t, f"{state}" + (f": {text.splitlines()[0]}" if text else ""), name=name,
-                     level=outcome_level(_outcome(state)))
-        if res is None:
-            return
-        for k, view in enumerate(res.views):
-            record_view(self.rec, self.arm_frames, self._captures[k] if k < len(self._captures) else t, view,
-                        joints=True)
-            if not self.keep_frames:
-                view.frame = None
-        if res.plan is not None:
-            record_plan(self.rec, self.arm_frames, self._plan_ns or t, res.plan)
-
-
-def _outcome(value: str):
-    from harvest.cycle import Outcome
-
-    try:
-        return Outcome(value)
-    except ValueError:
-        return value
-
-
-def chain(*callbacks: Callable) -> Callable:
-    """One ``on_event`` callback that calls each of ``callbacks`` in turn."""
-
-    def call(*args):
-        for cb in callbacks:
-            cb(*args)
-
-    return call
-
-
 # ---------------------------------------------------------------------- helpers
 def _timestamp(t_ns: int):
     m = _fg()
@@ -620,56 +359,3 @@ def _p2(x, y):
 def _colour(r, g, b, a=1.0):
     m = _fg()
     return m.Color(r=float(r), g=float(g), b=float(b), a=float(a))
-
-
-# ---------------------------------------------------------------------- offline runs
-def record_dry_run(rec: McapRecording, results: list, samples: list, robot, calibration) -> None:
-    """A dry-run, frame by frame at each frame's time (:func:`frame_time_ns`)."""
-    arm = ArmFrames(robot, calibration)
-    start = now_ns()
-    for res, sample in zip(results, samples):
-        frame = res.views[0].frame if res.views else None
-        arm.extra.clear()
-        record_offline(rec, arm, frame_time_ns(sample, frame, res.index, start), res)
-    rec.keep()
-
-
-def record_replay(rec: McapRecording, cycles: list[dict], rows: list[dict], plans: list) -> None:
-    """A replay: per logged cycle, at its logged time, the arm at the plan's start, the logged
-    node (TF and pose), the new plan and a log line comparing it with the logged one."""
-    from harvest.robot import RobotModel
-
-    robots: dict = {}
-    start = now_ns()
-    for i, (rec_in, row, plan) in enumerate(zip(cycles, rows, plans)):
-        t = int(round(float(rec_in["time_unix_s"]) * 1e9)) if rec_in.get("time_unix_s") else start + i * 1_000_000_000
-        pl = rec_in.get("planning") or {}
-        key = (pl.get("robot", "ur5e"), pl.get("cutter"))
-        if key not in robots:
-            robots[key] = ArmFrames(RobotModel.load(key[0], cutter=key[1]))
-        arm = robots[key]
-        arm.extra.clear()
-        X_W_B = (rec_in.get("target") or {}).get("X_W_B")
-        arm.X_W_B = Transform.from_dict(X_W_B) if isinstance(X_W_B, dict) else None
-        views = [v for v in rec_in.get("views", []) if v.get("keypoints_B")]
-        kp = (rec_in.get("plan") or {}).get("node") or (views[-1]["keypoints_B"] if views else None)
-        X_B_N = node_frame(kp) if kp else None
-        if X_B_N is not None:
-            arm.extra[frames.NODE] = (frames.BASE, X_B_N)
-            rec.pose("node", t, X_B_N)
-        q0 = plan.q[0] if plan is not None else (np.radians(views[-1]["q_deg"]) if views else None)
-        if plan is not None:
-            record_plan(rec, arm, t, plan)
-        if q0 is not None:
-            rec.joint_states(t, q0)
-            rec.transforms(t, arm.at(q0))
-        text = f"logged {row.get('logged_outcome')}, replan {row.get('replan')}"
-        if "duration_s" in row:
-            text += f", {row['duration_s']:.2f} s"
-            if "cut_difference_mm" in row:
-                text += f", cut point {row['cut_difference_mm']:.1f} mm from the logged one"
-        elif row.get("message"):
-            text += f": {row['message'].splitlines()[0]}"
-        rec.log(t, text, name=f"cycle {row.get('index')} {row.get('target') or ''}".strip(),
-                level="info" if row.get("replan") in ("planned", "skipped") else "warning")
-    rec.keep()
