@@ -1,7 +1,8 @@
 """Perception: pixels and depth -> peduncle-node pose in the camera frame.
 
 Knows nothing of robots. Modules: ``dataset`` (the on-disk format), ``dataset_import``
-(reading other tools' exports), ``pose3d`` (the paper's 3D stage and the improved one),
+(reading other tools' exports), ``pose3d`` (the paper's 3D stage and the improved one, in
+``pose3d_improved``; the pose, its parameters and errors in ``node_pose``),
 ``node_axes`` (a node's directions from its 3D keypoints), ``detector`` (Keypoint R-CNN).
 Here: the names every module shares (the keypoints, the COCO category of a node).
 """

@@ -13,13 +13,8 @@ from harvest_core.camera import CameraIntrinsics
 from harvest_core.errors import InputError, NoDepthError
 from harvest_core.frame import RGBDFrame
 from harvest_core.transforms import rotation_from_axes
-from perception.pose3d import (
-    KeypointDepthError,
-    Pose3DInputError,
-    Pose3DParams,
-    angles_from_points,
-    estimate_node_pose,
-)
+from perception.node_pose import DegeneratePoseError, KeypointDepthError, Pose3DInputError, Pose3DParams
+from perception.pose3d import angles_from_points, estimate_node_pose
 
 INTR = CameraIntrinsics(640, 360, 457.0, 457.0, 319.5, 179.5)
 
@@ -294,8 +289,6 @@ def test_coincident_keypoints_are_degenerate(scenes):
     frame, kp, box, _ = scenes[45.0]
     same = kp.copy()
     same[3] = same[1]
-    from perception.pose3d import DegeneratePoseError
-
     with pytest.raises((DegeneratePoseError, KeypointDepthError)):
         estimate_node_pose(frame, same, box, method="paper", params=Pose3DParams(w=0.0))
 

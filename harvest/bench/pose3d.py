@@ -157,7 +157,8 @@ def run(args):
     from harvest.bench.common import BenchResult, Table, Timer
     from harvest.sim.presets import alpha_up_band, band_order, harmonic_mean, load_preset
     from harvest_core.errors import HarvestError
-    from perception.pose3d import Pose3DParams, angles_from_points, estimate_node_pose
+    from perception.node_pose import Pose3DParams
+    from perception.pose3d import angles_from_points, estimate_node_pose
 
     preset, scene = load_preset(getattr(args, "preset", None))
     n_nodes = args.nodes or (50 if args.quick else 500)

@@ -48,7 +48,8 @@ def run(args) -> int:
     from harvest.commands.common import finish
     from harvest_core.errors import DatasetError, HarvestError, PerceptionError
     from perception.dataset import Dataset
-    from perception.pose3d import Pose3DParams, angles_from_points, estimate_node_pose
+    from perception.node_pose import Pose3DParams
+    from perception.pose3d import angles_from_points, estimate_node_pose
 
     ds = Dataset.open(args.dataset)
     params = Pose3DParams(w=args.w)
