@@ -9,7 +9,9 @@ Modules, in the order data flows:
 - :mod:`calibration.collect`: automatic pose set around a start pose, or manual capture (callables, no arm code);
 - :mod:`calibration.handeye`: every OpenCV method, residuals in mm and deg per sample, best by residual;
 - :mod:`calibration.refine`: refinement weighted by noise estimated from the data, outlier tests on the
-  image and robot-pose residuals, uncertainty, a held-out check against the starting method;
+  image and robot-pose residuals, uncertainty, a held-out check against the starting method; its parts:
+  :mod:`calibration.refine_types` (values in and out), :mod:`calibration.discrepancy` (the measurement
+  model), :mod:`calibration.noise_fit` (fit and noise levels), :mod:`calibration.heldout`;
 - :mod:`calibration.solve`: the chain from a sample folder to a :class:`~calibration.solve.CalibrationOutcome`;
 - :mod:`calibration.result`: the YAML result file (validated on load) and the check image;
 - :mod:`calibration.export`: the result for ROS tools (easy_handeye, easy_handeye2, a static-TF launch file, JSON);

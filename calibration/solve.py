@@ -18,7 +18,8 @@ from calibration.board import BoardConfig
 from calibration.detect import BoardDetector
 from calibration.errors import BoardNotFoundError, TooFewSamplesError
 from calibration.handeye import ALL_METHODS, MIN_SAMPLES, HandEyeSolution, check_samples, solve_all_methods
-from calibration.refine import NoiseSettings, Observation, RefinedSolution, refine
+from calibration.refine import refine
+from calibration.refine_types import NoiseSettings, Observation, RefinedSolution
 from calibration.samples import SampleSet, load_samples
 from harvest_core.camera import CameraIntrinsics
 from harvest_core.config import ConfigModel, load_config

@@ -6,8 +6,10 @@ import pytest
 
 from calibration.board import BoardConfig
 from calibration.detect import estimate_board_pose
+from calibration.discrepancy import measure_board
 from calibration.handeye import pose_error, solve_all
-from calibration.refine import NoiseSettings, Observation, measure_board, refine
+from calibration.refine import refine
+from calibration.refine_types import NoiseSettings, Observation
 from calibration.synthetic import make_handeye_scene, perturb
 from harvest_core.camera import CameraIntrinsics
 from harvest_core.errors import CalibrationError

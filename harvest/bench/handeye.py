@@ -133,7 +133,7 @@ def _errors(X, truth) -> tuple[float, float]:
 
 def run_set1(n_trials: int, rng, progress: bool = True, gripper_noise: bool = True) -> dict:
     from calibration.handeye import solve_all
-    from calibration.refine import Observation
+    from calibration.refine_types import Observation
     from calibration.solve import SolveConfig, solve_observations
 
     # robot-pose prior: OpenCV's gripper noise (or almost none when it never reaches the solver)
@@ -242,7 +242,7 @@ def _planted(rng) -> tuple:
 def solve_level(rs: RenderedSet, level: str, seed: int, part: str, k: int, intr, board, config) -> dict:
     """Solve one set at one noise level, clean and with one planted wrong pose."""
     from calibration.detect import estimate_board_pose
-    from calibration.refine import Observation
+    from calibration.refine_types import Observation
     from calibration.solve import solve_observations
     from calibration.synthetic import perturb
     from harvest_core.transforms import Transform, rotvec_from_rotation
