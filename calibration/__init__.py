@@ -15,8 +15,8 @@ Modules, in the order data flows:
 - :mod:`calibration.solve`: the chain from a sample folder to a :class:`~calibration.solve.CalibrationOutcome`;
 - :mod:`calibration.result`: the YAML result file (validated on load) and the check image;
 - :mod:`calibration.export`: the result for ROS tools (easy_handeye, easy_handeye2, a static-TF launch file, JSON);
-- :mod:`calibration.synthetic`: rendered board views (lens distortion, blur, noise) and synthetic rigs with
-  exact ground truth.
+- :mod:`calibration.render`: rendered board views (lens distortion, blur, noise) with exact ground truth;
+- :mod:`calibration.synthetic`: synthetic hand-eye sets, rigs and sample folders with exact ground truth.
 
 Eye-in-hand solves ``X_T_C`` (camera in the flange frame) with the board fixed at ``X_B_G``;
 eye-to-hand solves ``X_B_C`` (camera in the base frame) with the board on the flange at ``X_T_G``.

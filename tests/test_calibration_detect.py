@@ -4,7 +4,7 @@ import pytest
 from calibration.board import BoardConfig
 from calibration.detect import BoardDetector, estimate_board_pose
 from calibration.errors import BoardNotFoundError
-from calibration.synthetic import render_board
+from calibration.render import render_board
 from harvest_core.camera import CameraIntrinsics
 from harvest_core.transforms import Transform
 

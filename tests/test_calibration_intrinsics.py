@@ -4,7 +4,8 @@ import pytest
 from calibration.board import BoardConfig
 from calibration.errors import TooFewSamplesError
 from calibration.intrinsics import calibrate_intrinsics_from_images
-from calibration.synthetic import make_handeye_scene, render_board
+from calibration.render import render_board
+from calibration.synthetic import make_handeye_scene
 from harvest_core.camera import CameraIntrinsics
 
 

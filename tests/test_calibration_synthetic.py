@@ -5,7 +5,8 @@ import pytest
 
 from calibration.board import BoardConfig
 from calibration.detect import BoardDetector
-from calibration.synthetic import CameraEffects, make_handeye_scene, motion_kernel, render_view
+from calibration.render import CameraEffects, motion_kernel, render_view
+from calibration.synthetic import make_handeye_scene
 from harvest_core.camera import CameraIntrinsics
 
 INTR = CameraIntrinsics(1280, 720, 905.3, 905.9, 641.8, 358.4, "brown_conrady", (0.09, -0.19, 0.0006, -0.0004, 0.08))

@@ -13,7 +13,7 @@ Set 2, the sweep: rendered ChArUco sets made independently of the solver's defau
 own seed stream; a 1280x720 camera with Brown-Conrady distortion (k1 0.09, k2 -0.19,
 p1 0.0006, p2 -0.0004, k3 0.08) that the solver is given; renders with lens distortion,
 defocus (Gaussian sigma 0.5-1.2 px), motion blur on 30 % of the images (1-3 px), shot and read
-noise, vignetting, a lighting gradient and background clutter (calibration.synthetic.render_view);
+noise, vignetting, a lighting gradient and background clutter (calibration.render.render_view);
 board detected with cv2.aruco.CharucoDetector (each set rendered and detected once per run,
 then reused by every level). 15 samples a set, both mountings. Per level, Gaussian noise is
 added to the detected corners and to the robot poses (per axis, base frame):
@@ -193,7 +193,8 @@ def _set_seed(seed: int, part: str, mounting: str, k: int, level: int | None = N
 def render_set(mounting: str, part: str, k: int, seed: int, board, intr, detector, cache_dir=None) -> RenderedSet:
     """Render and detect one set (or read it from ``cache_dir``)."""
     from calibration.errors import BoardNotFoundError
-    from calibration.synthetic import CameraEffects, make_handeye_scene, render_view
+    from calibration.render import CameraEffects, render_view
+    from calibration.synthetic import make_handeye_scene
     from harvest_core.transforms import Transform
 
     key = tuple(_set_seed(seed, part, mounting, k))
