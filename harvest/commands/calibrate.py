@@ -1,8 +1,14 @@
-"""``harvest calibrate board|collect|solve|check|intrinsics``: camera-to-robot calibration."""
+"""``harvest calibrate board|collect|solve|check|export|intrinsics``: camera-to-robot calibration.
+
+The parser and the short steps are here; ``collect`` and ``solve`` live in
+:mod:`harvest.commands.calibrate_collect` and :mod:`harvest.commands.calibrate_solve`."""
 
 from __future__ import annotations
 
 import argparse
+
+from harvest.commands.calibrate_collect import collect
+from harvest.commands.calibrate_solve import solve
 
 HELP = "camera-to-robot (hand-eye) calibration with a ChArUco board"
 
@@ -53,7 +59,7 @@ def register(sub) -> None:
     c.add_argument("--camera-serial", help="RealSense serial (default: the first found)")
     c.add_argument("--seed", type=int, default=0, help="random seed of the simulation")
     c.add_argument("--overwrite", action="store_true", help="replace samples already in --out")
-    c.set_defaults(func=_collect)
+    c.set_defaults(func=collect)
 
     s = cmds.add_parser("solve", help="solve a sample folder: all OpenCV methods, refinement, result file",
                         description="Detect the board in every sample, run every OpenCV hand-eye method, pick "
@@ -68,7 +74,7 @@ def register(sub) -> None:
     s.add_argument("--intrinsics", default="auto",
                    help="auto (FOLDER/intrinsics.yaml when it is there, else the session's camera), session, or a "
                    "file written by `harvest calibrate intrinsics`")
-    s.set_defaults(func=_solve)
+    s.set_defaults(func=solve)
 
     k = cmds.add_parser("check", help="draw the base and board frames of a result on a sample image")
     k.add_argument("result", help="result file (handeye.yaml)")
@@ -137,249 +143,6 @@ def _export(args) -> int:
     print(f"wrote {out}: {ex.child} in {ex.parent}, t = [{t[0]:.2f}, {t[1]:.2f}, {t[2]:.2f}] mm")
     print(f"publish it: {ex.publish}")
     return 0
-
-
-def _pose_config(args, mounting: str):
-    from calibration.collect import PoseSetConfig
-    from harvest_core.config import load_config
-
-    if args.poses:
-        return load_config(PoseSetConfig, args.poses, "calibration")
-    cfg = load_config(PoseSetConfig, "collect", "calibration")
-    if mounting == "eye_to_hand":
-        cfg = cfg.model_copy(update={"pivot_in_tcp_m": (0.0, 0.0, 0.01)})
-    return cfg
-
-
-def _collect(args) -> int:
-    import numpy as np
-
-    from calibration.board import load_board
-    from calibration.collect import (
-        CallbackRobot,
-        collect_automatic,
-        detector_check,
-        generate_pose_set,
-    )
-    from calibration.samples import SampleWriter, SessionConfig
-    from harvest_core.errors import InputError
-
-    board = load_board(args.board)
-    poses_cfg = _pose_config(args, args.mounting)
-    if args.robot_ip:
-        return _collect_real(args, board, poses_cfg)
-    if args.manual:
-        raise InputError("--manual needs a real arm (--robot-ip); the simulation collects automatically")
-    from calibration.synthetic import make_rig
-    from harvest.arm.simulated import SimulatedArm
-    from harvest.planning.ik import IKSolver
-    from harvest_core.camera import CameraIntrinsics
-
-    rng = np.random.default_rng(args.seed)
-    arm = SimulatedArm("ur5e")
-    arm.connect()
-    intr = CameraIntrinsics(1280, 720, 913.7, 913.9, 639.4, 361.2)
-    X0 = arm.tcp_pose()
-    rig = make_rig(args.mounting, X0, board, intr, rng)
-    session = SessionConfig(mounting=args.mounting, camera_name="synthetic L515-like 1280x720",
-                            intrinsics=intr.to_dict(), board=board, robot="ur5e")
-    writer = SampleWriter(args.out, session, overwrite=args.overwrite)
-    ik = IKSolver(arm.model)
-
-    def reachable(X):
-        try:
-            ik.solve(X, arm.joint_positions())
-            return True
-        except Exception as exc:  # PlanningError subclasses
-            from harvest_core.errors import PlanningError
-
-            if isinstance(exc, PlanningError):
-                return False
-            raise
-
-    # joint moves to the IK solution nearest the current joints (no straight-line path needed)
-    robot = CallbackRobot(lambda X: arm.move_j(ik.solve(X, arm.joint_positions()).q), arm.tcp_pose,
-                          arm.joint_positions)
-    report = collect_automatic(generate_pose_set(X0, poses_cfg), robot, lambda: rig.render(arm.tcp_pose()),
-                               writer, reachable, detector_check(board), return_to=X0)
-    _print_report(report, args.out)
-    truth = {"mounting": args.mounting, "X_camera": rig.X_camera.to_dict(), "X_board": rig.X_board.to_dict(),
-             "note": "ground truth of the simulation (not read by solve)"}
-    from pathlib import Path
-
-    import yaml
-
-    (Path(args.out) / "truth.yaml").write_text(yaml.safe_dump(truth, sort_keys=False))
-    return 0
-
-
-def _collect_real(args, board, poses_cfg) -> int:
-    import cv2
-
-    from calibration.collect import CallbackRobot, collect_automatic, collect_manual, detector_check, generate_pose_set
-    from calibration.samples import SampleWriter, SessionConfig
-    from harvest_core.errors import DependencyError
-
-    try:
-        import rtde_control  # noqa: F401  (the client the arm runs in its own process)
-
-        from harvest.arm.isolated import IsolatedURArm
-    except ImportError as exc:
-        raise DependencyError(f"the real-UR arm driver is not available ({exc}); use --sim") from None
-    from harvest.camera.realsense import RealSenseCamera
-    from harvest_core.transforms import Transform
-
-    # calibrate against the flange: zero TCP offset on the controller while collecting
-    arm = IsolatedURArm(args.robot_ip, tcp_offset=Transform())
-    arm.connect()
-    cam = RealSenseCamera(serial=args.camera_serial)
-    cam.start()
-    try:
-        intr = cam.intrinsics
-        intr = intr() if callable(intr) else intr
-        session = SessionConfig(mounting=args.mounting, camera_name=f"RealSense {args.camera_serial or ''}".strip(),
-                                intrinsics=intr.to_dict(), board=board, robot="ur5e")
-        writer = SampleWriter(args.out, session, overwrite=args.overwrite)
-
-        def capture():
-            return cv2.cvtColor(cam.capture().color, cv2.COLOR_RGB2BGR)
-
-        from harvest.planning.ik import IKSolver
-        from harvest.robot import RobotModel
-
-        ik = IKSolver(RobotModel.load("ur5e"))
-        robot = CallbackRobot(lambda X: arm.move_j(ik.solve(X, arm.joint_positions()).q, speed=0.3, acc=0.5),
-                              arm.tcp_pose, arm.joint_positions)
-        if args.manual:
-            def wait_key() -> str:
-                try:
-                    return input()
-                except EOFError:  # stdin closed: finish
-                    return "q"
-
-            report = collect_manual(robot, capture, writer, wait_key, arm.freedrive, detector_check(board))
-        else:
-
-            def reachable(X):
-                from harvest_core.errors import PlanningError
-
-                try:
-                    ik.solve(X, arm.joint_positions())
-                    return True
-                except PlanningError:
-                    return False
-
-            X0 = arm.tcp_pose()
-            report = collect_automatic(generate_pose_set(X0, poses_cfg), robot, capture, writer, reachable,
-                                       detector_check(board), return_to=X0)
-    finally:
-        cam.stop()
-        arm.disconnect()
-    _print_report(report, args.out)
-    return 0
-
-
-def _print_report(report, out) -> None:
-    print(f"captured {len(report.captured)} samples into {out}")
-    for i, why in report.skipped:
-        print(f"  pose {i} skipped: {why}")
-    print(f"next: harvest calibrate solve {out}")
-
-
-def _fk_for(name):
-    if not name:
-        return None
-    try:
-        from harvest.robot import RobotModel
-    except ImportError:
-        return None
-    model = RobotModel.load(name)
-    return model.fk_flange
-
-
-def _solve(args) -> int:
-    from pathlib import Path
-
-    import cv2
-    import numpy as np
-
-    from calibration.result import as_result, build_result, draw_check, save_result
-    from calibration.samples import read_session
-    from calibration.solve import load_solve_config, solve_folder
-
-    folder = Path(args.folder)
-    config = load_solve_config(args.config)
-    session = read_session(folder)
-    fk = _fk_for(args.robot or session.robot)
-    outcome, sample_set = solve_folder(folder, config, fk=fk, progress=True, intrinsics=args.intrinsics)
-    print(f"intrinsics: {outcome.intrinsics_source}")
-    result_file = build_result(outcome, sample_set.intrinsics, sample_set.session.board,
-                               sample_set.session.camera_name, n_total=len(sample_set))
-    out = Path(args.out) if args.out else folder / "handeye.yaml"
-    save_result(result_file, out)
-    _print_outcome(outcome, result_file)
-    # check image on the first used sample
-    result = as_result(result_file)
-    used = outcome.refined.used if outcome.refined else range(len(outcome.observations))
-    o = outcome.observations[list(used)[0]]
-    sample = next(s for s in sample_set.samples if s.name == o.name)
-    ids = _ids_of(sample_set.session.board, o.points_G)
-    img = draw_check(sample.image(), result, sample.X_B_T, o.corners_px, ids)
-    check = Path(args.check_image) if args.check_image else folder / "check.png"
-    cv2.imwrite(str(check), img)
-    print(f"wrote {out} and {check}")
-    truth_path = folder / "truth.yaml"
-    if truth_path.exists():  # simulated collection: compare with the ground truth
-        import yaml
-
-        from harvest_core.transforms import Transform
-
-        truth = Transform.from_dict(yaml.safe_load(truth_path.read_text())["X_camera"])
-        dt, dr = outcome.X_camera.distance_to(truth)
-        print(f"simulation ground truth: error {dt * 1e3:.3f} mm, {np.rad2deg(dr):.4f} deg")
-    return 0
-
-
-def _ids_of(board, points_G):
-    import numpy as np
-
-    if points_G is None:
-        return None
-    c = board.corners_G()
-    return np.array([int(np.argmin(np.linalg.norm(c - p, axis=1))) for p in points_G])
-
-
-def _print_outcome(outcome, rf) -> None:
-    from harvest.bench.common import Table
-
-    for w in outcome.warnings:
-        print(f"warning: {w}")
-    t = Table(f"hand-eye methods ({outcome.mounting}, {len(outcome.observations)} samples), best first",
-              ["method", "rms mm", "rms deg", "score mm", "note"])
-    for s in outcome.initial:
-        t.add(s.method, s.rms_mm, s.rms_deg, s.score_mm, "start of the refinement" if s is outcome.initial[0] else "")
-    for method, why in outcome.failed:
-        t.add(method, float("nan"), float("nan"), float("nan"), f"could not run: {why}")
-    print(t.render())
-    r = outcome.refined
-    print()
-    name = rf.camera_pose_name
-    X = outcome.X_camera
-    print(f"{name} ({rf.method}, from {rf.initial_method}): t = {[round(float(v) * 1e3, 2) for v in X.translation]} mm, "
-          f"rotvec = {[round(float(v), 5) for v in X.as_rotvec()]} rad")
-    if r is not None:
-        print(f"  residuals: {r.rms_mm:.3f} mm, {r.rms_deg:.4f} deg RMS"
-              + (f", corner reprojection {r.rms_px:.3f} px RMS" if r.rms_px is not None else ""))
-        print(f"  1-sigma: translation {[round(float(v), 3) for v in r.std_translation_mm]} mm, "
-              f"rotation {[round(float(v), 4) for v in r.std_rotation_deg]} deg")
-        print(f"  how: {r.uncertainty_note}")
-        if r.heldout is not None:
-            print(f"  held-out check: {r.heldout.note}")
-        for rej in r.rejected:
-            print(f"  rejected {rej.name}: {rej.reason}")
-    for name_, why in outcome.skipped:
-        print(f"  skipped {name_}: {why}")
-
 
 def _check(args) -> int:
     import cv2
