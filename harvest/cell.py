@@ -130,7 +130,7 @@ def build_cell(config: CellConfig, base_dir: Path | str = ".", *, log_path: str 
     home pose that looks wrong (:func:`calibration_problems`, :func:`workspace_problem`) is
     refused unless ``force``."""
     from calibration.result import load_result
-    from harvest.planning.cutpose import CutSettings
+    from harvest.planning.cut_search import CutSettings
     from harvest.planning.plan import Planner, PlanSettings, drop_configuration, scan_configuration
     from harvest.robot import RobotModel
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from harvest.bench.harvest import evaluate_cut, run
-from harvest.planning.cutpose import CutMargins
+from harvest.planning.cut_tolerance import CutMargins
 from harvest.robot import RobotModel
 from harvest_core.transforms import Transform, rotation_from_axes, rotation_from_rotvec
 

@@ -394,7 +394,7 @@ def test_a_plan_passes_the_arm_s_own_finite_difference_check_at_its_seams(sim_co
     acceleration across the seam (what the arm checks before streaming) was 11.8 rad/s^2 on
     joint 0, over its 10.5 limit: the arm refused. The planner checks the seams the same way."""
     from harvest.arm.interface import check_trajectory
-    from harvest.planning.cutpose import NodeKeypoints
+    from harvest.planning.cut_geometry import NodeKeypoints
     from harvest.planning.plan import concatenate
 
     config, base = sim_config

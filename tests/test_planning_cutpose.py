@@ -7,17 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from harvest.planning.cutpose import (
-    CutSettings,
-    NodeKeypoints,
-    cut_frame,
-    cut_margins,
-    footprint_angle_limit,
-    footprint_half_widths_mm,
-    generate_cut_pose,
-    iter_cut_poses,
-    stem_segments,
-)
+from harvest.planning.cut_geometry import NodeKeypoints, cut_frame, stem_segments
+from harvest.planning.cut_search import CutSettings
+from harvest.planning.cut_tolerance import cut_margins, footprint_angle_limit, footprint_half_widths_mm
+from harvest.planning.cutpose import generate_cut_pose, iter_cut_poses
 from harvest.planning.errors import NodeGeometryError, OutOfReachError
 from harvest.planning.ik import IKSolver
 from harvest.planning.plan import scan_configuration

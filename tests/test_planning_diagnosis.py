@@ -78,7 +78,7 @@ def test_restation_gives_unreachable_scan_targets_another_stop():
     from the stop in front of them; another stop along the row gives each one, from which the
     true node also plans."""
     from harvest.cell import build_cell, load_cell_config
-    from harvest.planning.cutpose import NodeKeypoints
+    from harvest.planning.cut_geometry import NodeKeypoints
     from harvest.planning.station import restation_targets
 
     config, base = load_cell_config("sim")
@@ -137,7 +137,7 @@ def test_report_says_what_blocks_a_node_with_a_picture(tmp_path):
 def test_cut_station_finds_a_stop_from_which_the_cut_plans():
     """A node 0.95 m to the side along the row is out of reach from this stop; a stop shifted
     along the row toward it plans the cut (the node expressed in that stop's base frame)."""
-    from harvest.planning.cutpose import NodeKeypoints
+    from harvest.planning.cut_geometry import NodeKeypoints
     from harvest.planning.plan import Planner, PlanSettings, drop_configuration, scan_configuration
     from harvest.planning.station import cut_station
     from harvest.robot import RobotModel

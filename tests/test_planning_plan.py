@@ -11,7 +11,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from harvest.cli import main
-from harvest.planning.cutpose import NodeKeypoints
+from harvest.planning.cut_geometry import NodeKeypoints
 from harvest.planning.errors import NodeGeometryError, OutOfReachError
 from harvest.planning.plan import Planner, drop_configuration, scan_configuration, synthetic_node
 from harvest.robot import RobotModel

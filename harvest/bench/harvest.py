@@ -90,7 +90,7 @@ def evaluate_cut(plan, true_B: dict, cutter, peduncle_diameter_mm: float | None 
     plus the crossing's offset stays inside the gap's half width along y and the capture
     depth's half along z. (A tilted blade uses part of the tolerance: the footprint grows with
     the angle, so the test couples position and angle, as the cutter does.)"""
-    from harvest.planning.cutpose import footprint_angle_limit, footprint_half_widths_mm
+    from harvest.planning.cut_tolerance import footprint_angle_limit, footprint_half_widths_mm
 
     X_K_B = plan.cut_pose.cut.inverse()
     N, P = X_K_B.apply(true_B["N"]), X_K_B.apply(true_B["P"])
@@ -187,7 +187,8 @@ def true_scene_contact(plan, robot, greenhouse, node, X_W_B) -> dict:
 def _reachable(cell) -> dict:
     """Target index -> (plannable, diagnosis or None): whether the planner finds a cycle for the
     TRUE node from the scan pose, and what blocks it where not."""
-    from harvest.planning.cutpose import NodeKeypoints, iter_cut_poses
+    from harvest.planning.cut_geometry import NodeKeypoints
+    from harvest.planning.cutpose import iter_cut_poses
     from harvest.planning.diagnosis import Blocker, Diagnosis, diagnose_planning
     from harvest_core.errors import PlanningError
 

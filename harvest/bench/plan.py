@@ -203,7 +203,7 @@ def _sim_rows(args):
 
     from harvest.bench.common import Table
     from harvest.cell import build_cell, load_cell_config
-    from harvest.planning.cutpose import NodeKeypoints
+    from harvest.planning.cut_geometry import NodeKeypoints
     from harvest.planning.station import restation_targets
     from harvest.sim.presets import load_preset
     from harvest_core.errors import PlanningError

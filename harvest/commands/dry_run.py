@@ -90,7 +90,7 @@ class FramePlanner:
         import numpy as np
 
         from harvest.cell import make_keypoint_source
-        from harvest.planning.cutpose import CutSettings
+        from harvest.planning.cut_search import CutSettings
         from harvest.planning.plan import Planner, PlanSettings, drop_configuration, scan_configuration
         from harvest.robot import RobotModel
 
@@ -121,7 +121,7 @@ class FramePlanner:
         from harvest.cell import ScanTarget
         from harvest.cycle import CycleResult, Outcome, View, perceive
         from harvest.cycle.outcomes import view_failure_outcome
-        from harvest.planning.cutpose import NodeKeypoints
+        from harvest.planning.cut_geometry import NodeKeypoints
         from harvest.planning.errors import CollisionError, JointLimitError, OutOfReachError
         from harvest_core.errors import HarvestError, PlanningError
 

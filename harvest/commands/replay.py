@@ -50,7 +50,8 @@ def replan(rec: dict, speed: float | None = None, cut_distance_mm: float | None 
     the record has nothing to re-plan."""
     import numpy as np
 
-    from harvest.planning.cutpose import CutSettings, NodeKeypoints
+    from harvest.planning.cut_geometry import NodeKeypoints
+    from harvest.planning.cut_search import CutSettings
     from harvest.planning.plan import Planner, PlanSettings
     from harvest.robot import RobotModel
     from harvest_core.errors import InputError, PlanningError

@@ -75,7 +75,7 @@ def plan_outcome(exc: PlanningError) -> Outcome:
 
 def plan_on(planner, view, starts: list, q_drop) -> PlanAttempt:
     """Plan the cut cycle on ``view``'s estimate from the first workable start."""
-    from harvest.planning.cutpose import NodeKeypoints
+    from harvest.planning.cut_geometry import NodeKeypoints
 
     try:
         node = NodeKeypoints.from_points(*(view.points_B[k] for k in ("N", "P", "U", "D")))

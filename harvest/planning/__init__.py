@@ -2,8 +2,10 @@
 
 * :mod:`harvest.planning.ik` — closed-form UR IK (8 branches) polished and verified on the
   Pinocchio model, nearest-to-seed, with failure reasons; plain Pinocchio DLS as a baseline.
-* :mod:`harvest.planning.cutpose` — cut, pre-cut and retreat poses from N, P, U, D; the
-  rotation search about the peduncle and its score; the cut's tolerance model.
+* :mod:`harvest.planning.cutpose` — cut, pre-cut and retreat poses from N, P, U, D (the entry
+  point), built from :mod:`~harvest.planning.cut_geometry` (the keypoints, the blade frame, the
+  stems against the blade plane), :mod:`~harvest.planning.cut_search` (the settings, the score,
+  the nominal and wide searches) and :mod:`~harvest.planning.cut_tolerance` (the tolerance model).
 * :mod:`harvest.planning.trajectory` — Ruckig (Community) joint moves with target velocities,
   straight strokes timed with 1-DoF Ruckig on the arc length, 500 Hz samples.
 * :mod:`harvest.planning.checks` — vectorised limit checks on every sample, collision checks

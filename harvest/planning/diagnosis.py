@@ -147,7 +147,9 @@ def replan_record(rec: dict):
     replay`` does), the candidates' record collected; None when the record has no estimate."""
     import numpy as np
 
-    from harvest.planning.cutpose import CutSettings, NodeKeypoints, iter_cut_poses
+    from harvest.planning.cut_geometry import NodeKeypoints
+    from harvest.planning.cut_search import CutSettings
+    from harvest.planning.cutpose import iter_cut_poses
     from harvest.planning.plan import Planner, PlanSettings
     from harvest.robot import RobotModel
     from harvest_core.errors import PlanningError

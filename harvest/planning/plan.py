@@ -46,15 +46,9 @@ from harvest.planning.checks import (
     segment_collisions,
     segment_limits_ok,
 )
-from harvest.planning.cutpose import (
-    CutPose,
-    CutSettings,
-    NodeKeypoints,
-    _failure,
-    _rotate_about,
-    iter_cut_poses,
-    with_stroke,
-)
+from harvest.planning.cut_geometry import NodeKeypoints, _rotate_about
+from harvest.planning.cut_search import CutPose, CutSettings
+from harvest.planning.cutpose import _failure, iter_cut_poses, with_stroke
 from harvest.planning.errors import CollisionError, LimitViolationError, OutOfReachError, TrajectoryError
 from harvest.planning.ik import IKSolver
 from harvest.planning.trajectory import Segment, hold, joint_move, line_move, line_path, reversed_path

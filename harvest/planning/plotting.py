@@ -90,7 +90,7 @@ def plot_diagnosis(planner, node, diagnosis, path: str | Path, title: str = "") 
     import matplotlib.pyplot as plt
     from matplotlib.patches import Circle
 
-    from harvest.planning.cutpose import stem_segments
+    from harvest.planning.cut_geometry import stem_segments
 
     planner.set_scene(node)
     checker = planner.checker

@@ -137,7 +137,7 @@ def cut_station(planner, node_B, X_W_B: Transform, q_start, q_drop, row_axis_W=(
     (its plan from ``q_start``, the scan configuration, to ``q_drop`` with the node moved into
     that stop's base frame), or None. The cycle then moves the trolley there, looks again and
     plans on the new estimate (this only says where to go: the cut itself is planned there)."""
-    from harvest.planning.cutpose import NodeKeypoints
+    from harvest.planning.cut_geometry import NodeKeypoints
     from harvest_core.errors import PlanningError
 
     X_W_N = {k: X_W_B.apply(getattr(node_B, k)) for k in ("N", "P", "U", "D")}
