@@ -24,7 +24,8 @@ from pydantic import Field, model_validator
 
 from harvest.sim import geometry as g
 from harvest.sim.depth_noise import NOISE_MODELS, apply_depth_noise
-from harvest.sim.plant import IdCounter, LeafNode, PeduncleNode, Plant, PlantParams, make_plant
+from harvest.sim.plant import IdCounter, LeafNode, PeduncleNode, Plant, PlantParams
+from harvest.sim.plant_generator import make_plant
 from harvest.sim.render import Lighting, RenderOutput, SceneMesh
 from harvest.sim.truth import UD_MODES, annotate_node
 from harvest.sim.viewpoints import ALL_VIEWPOINTS, camera_pose_for
