@@ -131,7 +131,8 @@ def build_cell(config: CellConfig, base_dir: Path | str = ".", *, log_path: str 
     refused unless ``force``."""
     from calibration.result import load_result
     from harvest.planning.cut_search import CutSettings
-    from harvest.planning.plan import Planner, PlanSettings, drop_configuration, scan_configuration
+    from harvest.planning.plan import Planner, PlanSettings
+    from harvest.planning.workspace import drop_configuration, scan_configuration
     from harvest.robot import RobotModel
 
     base = Path(base_dir)

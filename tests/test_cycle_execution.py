@@ -11,7 +11,8 @@ import pytest
 from harvest.arm.simulated import SimulatedArm
 from harvest.cycle.execution import Motion
 from harvest.cycle.outcomes import Outcome, State
-from harvest.planning.plan import Planner, PlanSettings, drop_configuration, scan_configuration, synthetic_node
+from harvest.planning.plan import Planner, PlanSettings
+from harvest.planning.workspace import drop_configuration, scan_configuration, synthetic_node
 from harvest.robot import RobotModel
 from harvest_core.errors import PlanningError
 

@@ -16,7 +16,8 @@ from harvest.planning.errors import (
     NodeGeometryError,
     OutOfReachError,
 )
-from harvest.planning.plan import Planner, PlanSettings, drop_configuration, scan_configuration, synthetic_node
+from harvest.planning.plan import Planner, PlanSettings
+from harvest.planning.workspace import drop_configuration, scan_configuration, synthetic_node
 from harvest.robot import RobotModel
 from harvest_core.errors import PlanningError
 

@@ -395,7 +395,7 @@ def test_a_plan_passes_the_arm_s_own_finite_difference_check_at_its_seams(sim_co
     joint 0, over its 10.5 limit: the arm refused. The planner checks the seams the same way."""
     from harvest.arm.interface import check_trajectory
     from harvest.planning.cut_geometry import NodeKeypoints
-    from harvest.planning.plan import concatenate
+    from harvest.planning.cycle_plan import concatenate
 
     config, base = sim_config
     config = config.model_copy(update={"sim": config.sim.model_copy(update={"greenhouse_seed": 12})})

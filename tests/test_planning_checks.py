@@ -67,7 +67,7 @@ def test_a_velocity_mismatch_at_a_seam_is_caught_as_the_arm_would_see_it(robot):
     shows as a finite-difference acceleration over the limit at the seam, in the segment pair
     and in the whole-trajectory check."""
     from harvest.planning.checks import fd_acceleration_violation, seam_violation
-    from harvest.planning.plan import concatenate
+    from harvest.planning.cycle_plan import concatenate
 
     lim = robot.joint_limits
     q0 = np.radians([90, -120, 110, 10, 90, 0])

@@ -13,7 +13,7 @@ from harvest.planning.cut_tolerance import cut_margins, footprint_angle_limit, f
 from harvest.planning.cutpose import generate_cut_pose, iter_cut_poses
 from harvest.planning.errors import NodeGeometryError, OutOfReachError
 from harvest.planning.ik import IKSolver
-from harvest.planning.plan import scan_configuration
+from harvest.planning.workspace import scan_configuration
 from harvest.robot import RobotModel
 from harvest.robot.collision import CollisionChecker
 from harvest.robot.obstacles import Cylinder, Floor

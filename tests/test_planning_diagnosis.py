@@ -110,7 +110,7 @@ def test_report_says_what_blocks_a_node_with_a_picture(tmp_path):
     from types import SimpleNamespace
 
     from harvest.cycle import CycleResult, Outcome
-    from harvest.planning.plan import SCAN_DEG
+    from harvest.planning.workspace import SCAN_DEG
     from harvest.report import write_report
     from harvest.robot import RobotModel
 
@@ -138,8 +138,9 @@ def test_cut_station_finds_a_stop_from_which_the_cut_plans():
     """A node 0.95 m to the side along the row is out of reach from this stop; a stop shifted
     along the row toward it plans the cut (the node expressed in that stop's base frame)."""
     from harvest.planning.cut_geometry import NodeKeypoints
-    from harvest.planning.plan import Planner, PlanSettings, drop_configuration, scan_configuration
+    from harvest.planning.plan import Planner, PlanSettings
     from harvest.planning.station import cut_station
+    from harvest.planning.workspace import drop_configuration, scan_configuration
     from harvest.robot import RobotModel
 
     robot = RobotModel.load("ur5e", cutter="default")

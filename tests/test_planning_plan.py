@@ -13,7 +13,8 @@ from hypothesis import strategies as st
 from harvest.cli import main
 from harvest.planning.cut_geometry import NodeKeypoints
 from harvest.planning.errors import NodeGeometryError, OutOfReachError
-from harvest.planning.plan import Planner, drop_configuration, scan_configuration, synthetic_node
+from harvest.planning.plan import Planner
+from harvest.planning.workspace import drop_configuration, scan_configuration, synthetic_node
 from harvest.robot import RobotModel
 from harvest_core.errors import InputError, PlanningError
 

@@ -49,7 +49,8 @@ def run(args):
 
     from harvest.bench.common import BenchResult, Table
     from harvest.planning.checks import REL_TOL
-    from harvest.planning.plan import Planner, PlanSettings, drop_configuration, scan_configuration, synthetic_node
+    from harvest.planning.plan import Planner, PlanSettings
+    from harvest.planning.workspace import drop_configuration, scan_configuration, synthetic_node
     from harvest.robot import RobotModel
     from harvest_core.errors import PlanningError
 

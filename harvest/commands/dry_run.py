@@ -91,7 +91,8 @@ class FramePlanner:
 
         from harvest.cell import make_keypoint_source
         from harvest.planning.cut_search import CutSettings
-        from harvest.planning.plan import Planner, PlanSettings, drop_configuration, scan_configuration
+        from harvest.planning.plan import Planner, PlanSettings
+        from harvest.planning.workspace import drop_configuration, scan_configuration
         from harvest.robot import RobotModel
 
         self.calibration, self.config, self.joints_deg, self.keep_frames = calibration, config, joints_deg, keep_frames

@@ -86,7 +86,8 @@ def run(args) -> int:
     from harvest.commands.common import OutputFolder, finish, joints_deg
     from harvest.planning.cut_geometry import NodeKeypoints
     from harvest.planning.cut_search import CutSettings
-    from harvest.planning.plan import Planner, PlanSettings, drop_configuration, scan_configuration, synthetic_node
+    from harvest.planning.plan import Planner, PlanSettings
+    from harvest.planning.workspace import drop_configuration, scan_configuration, synthetic_node
     from harvest.robot import RobotModel
     from harvest_core.errors import InputError
 

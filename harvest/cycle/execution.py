@@ -43,7 +43,7 @@ class Motion:
     def execute(self, plan, enter, timings: dict, ctx: dict) -> tuple[Outcome, str]:
         """Run ``plan``: approach, cut (cutter on), close, retreat, drop (cutter off).
         ``ctx["in_plant"]`` is True while the cutter is among the plants."""
-        from harvest.planning.plan import concatenate
+        from harvest.planning.cycle_plan import concatenate
 
         arm = self.cell.arm
         segs = {s.name: s for s in plan.segments}

@@ -10,7 +10,9 @@
   straight strokes timed with 1-DoF Ruckig on the arc length, 500 Hz samples.
 * :mod:`harvest.planning.checks` — vectorised limit checks on every sample, collision checks
   per segment (conservative advancement, swept volumes for strokes).
-* :mod:`harvest.planning.plan` — the whole cut cycle (:class:`~harvest.planning.plan.Planner`).
+* :mod:`harvest.planning.plan` — the whole cut cycle (:class:`~harvest.planning.plan.Planner`);
+  its result, :class:`~harvest.planning.cycle_plan.CyclePlan`, in :mod:`~harvest.planning.cycle_plan`.
+* :mod:`harvest.planning.workspace` — the scan and drop configurations, synthetic nodes in reach.
 * :mod:`harvest.planning.errors` — why a plan could not be made (PlanningError subclasses).
 * :mod:`harvest.planning.plotting` — joint plots and a 3D picture of the arm at the cut.
 """

@@ -38,24 +38,24 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from harvest.planning.checks import (
-    CheckReport,
-    check_trajectory,
-    require_ok,
-    seam_violation,
-    segment_collisions,
-    segment_limits_ok,
-)
-from harvest.planning.cut_geometry import NodeKeypoints, _rotate_about
+from harvest.planning.checks import check_trajectory, require_ok, seam_violation, segment_collisions, segment_limits_ok
+from harvest.planning.cut_geometry import NodeKeypoints
 from harvest.planning.cut_search import CutPose, CutSettings
 from harvest.planning.cutpose import _failure, iter_cut_poses, with_stroke
+from harvest.planning.cycle_plan import CyclePlan, concatenate
 from harvest.planning.errors import CollisionError, LimitViolationError, OutOfReachError, TrajectoryError
 from harvest.planning.ik import IKSolver
 from harvest.planning.trajectory import Segment, hold, joint_move, line_move, line_path, reversed_path
+from harvest.planning.workspace import SCAN_DEG, drop_configuration, scan_configuration, synthetic_node
 from harvest.robot import RobotModel
 from harvest.robot.collision import CollisionChecker, set_obstacle_pose
 from harvest.robot.obstacles import Cylinder, Floor, Sphere, _frame_z_to
 from harvest_core.errors import InputError, PlanningError
+
+# CyclePlan and concatenate live in harvest.planning.cycle_plan, the standard configurations and
+# synthetic nodes in harvest.planning.workspace; they stay importable from here
+__all__ = ["SCAN_DEG", "CyclePlan", "PlanSettings", "Planner", "concatenate", "drop_configuration",
+           "scan_configuration", "synthetic_node"]
 
 
 @dataclass(frozen=True)
@@ -90,63 +90,6 @@ class PlanSettings:
     """the first this many cut poses are tried again with the full stroke when a joint move
     through the plant collided (a via pose on the approach axis)"""
     cut: CutSettings = field(default_factory=CutSettings)
-
-
-@dataclass(frozen=True)
-class CyclePlan:
-    node: NodeKeypoints
-    cut_pose: CutPose
-    segments: list
-    t: np.ndarray
-    q: np.ndarray
-    qd: np.ndarray
-    qdd: np.ndarray
-    report: CheckReport
-    through_speed_m_s: float
-    timings_ms: dict
-
-    @property
-    def duration_s(self) -> float:
-        return float(self.t[-1])
-
-    def waypoints(self) -> dict[str, np.ndarray]:
-        c = self.cut_pose
-        return {"start": self.q[0], "pre_cut": c.q_pre_cut, "cut": c.q_cut, "retreat": c.q_retreat,
-                "drop": self.q[-1]}
-
-    def to_dict(self) -> dict:
-        c = self.cut_pose
-        return {
-            "node": self.node.to_dict(),
-            "cut_pose": {"cut": c.cut.to_dict(), "pre_cut": c.pre_cut.to_dict(), "retreat": c.retreat.to_dict(),
-                         "rotation_deg": c.rotation_deg, "score": c.score, "cut_distance_m": c.cut_distance_m,
-                         "tried": [[float(d), o] for d, o in c.tried]},
-            "margins": c.margins.to_dict(),
-            "waypoints_rad": {k: [float(x) for x in v] for k, v in self.waypoints().items()},
-            "segments": [{"name": s.name, "kind": s.kind, "duration_s": s.duration} for s in self.segments],
-            "duration_s": self.duration_s,
-            "through_speed_m_s": self.through_speed_m_s,
-            "checks": self.report.to_dict(),
-            "timings_ms": self.timings_ms,
-            "dt_s": float(self.t[1] - self.t[0]) if len(self.t) > 1 else 0.0,
-        }
-
-
-def concatenate(segments: list[Segment]):
-    """Join segments end to start (the shared sample appears once): t, q, qd, qdd and the
-    per-step cutter motion bound (NaN where only the joint bound applies)."""
-    ts, qs, qds, qdds, tools = [], [], [], [], []
-    offset = 0.0
-    for i, s in enumerate(segments):
-        k = 0 if i == 0 else 1
-        ts.append(s.t[k:] + offset)
-        qs.append(s.q[k:])
-        qds.append(s.qd[k:])
-        qdds.append(s.qdd[k:])
-        tools.append(s.tool_steps if s.tool_steps is not None else np.full(len(s.t) - 1, np.nan))
-        offset += s.duration
-    return (np.concatenate(ts), np.concatenate(qs), np.concatenate(qds), np.concatenate(qdds),
-            np.concatenate(tools))
 
 
 class Planner:
@@ -422,40 +365,3 @@ def _check_error(reason: str) -> PlanningError:
     if "limit" in reason or "speed" in reason:
         return LimitViolationError(f"the cut cycle breaks a limit: {reason}; nothing was sent")
     return CollisionError(f"the cut cycle collides: {reason}; nothing was sent")
-
-
-SCAN_DEG = (90.0, -120.0, 110.0, 10.0, 90.0, 0.0)
-"""start (scan) configuration: elbow up, the cutter level and pointing along -y (the plant row)"""
-
-
-def scan_configuration(robot: RobotModel) -> np.ndarray:
-    """The default start configuration [rad] (:data:`SCAN_DEG`, for every UR size)."""
-    return np.radians(SCAN_DEG)
-
-
-def drop_configuration(robot: RobotModel) -> np.ndarray:
-    """Drop pose: the scan configuration turned 90 deg about the base (the cutter over the +x side)."""
-    q = scan_configuration(robot)
-    q[0] += np.pi / 2
-    return q
-
-
-def synthetic_node(rng: np.random.Generator, robot: RobotModel) -> NodeKeypoints:
-    """A random plausible node in front of the robot (-y side, 0.65-0.85 of the upper arm +
-    forearm length away) inside its reach: vertical-ish
-    stem (tilt <= 15 deg), peduncle 35-70 mm long at 95-135 deg from N->U, turned toward the
-    robot by at most 75 deg."""
-    reach = abs(robot.dh[1][1]) + abs(robot.dh[1][2])
-    N = np.array([rng.uniform(-0.3, 0.3) * reach, -rng.uniform(0.65, 0.85) * reach,
-                  robot.dh[0][0] + rng.uniform(-0.15, 0.45) * reach])
-    tilt = np.radians(rng.uniform(0, 15))
-    az = rng.uniform(0, 2 * np.pi)
-    up = np.array([np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az), np.cos(tilt)])
-    toward_robot = np.array([0.0, 1.0, 0.0])
-    side = toward_robot - (toward_robot @ up) * up
-    side /= np.linalg.norm(side)
-    side = _rotate_about(up, side, np.radians(rng.uniform(-75, 75)))
-    alpha = np.radians(rng.uniform(95, 135))  # angle between N->P and N->U
-    p_dir = np.cos(alpha) * up + np.sin(alpha) * side
-    length = rng.uniform(0.035, 0.07)
-    return NodeKeypoints(N=N, P=N + length * p_dir, U=N + 0.04 * up, D=N - 0.04 * up)

@@ -1,0 +1,45 @@
+"""The arm's standard configurations (the scan pose it starts from, the drop pose) and random
+plausible nodes inside its reach, for tests, benches and dry runs."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from harvest.planning.cut_geometry import NodeKeypoints, _rotate_about
+from harvest.robot import RobotModel
+
+SCAN_DEG = (90.0, -120.0, 110.0, 10.0, 90.0, 0.0)
+"""start (scan) configuration: elbow up, the cutter level and pointing along -y (the plant row)"""
+
+
+def scan_configuration(robot: RobotModel) -> np.ndarray:
+    """The default start configuration [rad] (:data:`SCAN_DEG`, for every UR size)."""
+    return np.radians(SCAN_DEG)
+
+
+def drop_configuration(robot: RobotModel) -> np.ndarray:
+    """Drop pose: the scan configuration turned 90 deg about the base (the cutter over the +x side)."""
+    q = scan_configuration(robot)
+    q[0] += np.pi / 2
+    return q
+
+
+def synthetic_node(rng: np.random.Generator, robot: RobotModel) -> NodeKeypoints:
+    """A random plausible node in front of the robot (-y side, 0.65-0.85 of the upper arm +
+    forearm length away) inside its reach: vertical-ish
+    stem (tilt <= 15 deg), peduncle 35-70 mm long at 95-135 deg from N->U, turned toward the
+    robot by at most 75 deg."""
+    reach = abs(robot.dh[1][1]) + abs(robot.dh[1][2])
+    N = np.array([rng.uniform(-0.3, 0.3) * reach, -rng.uniform(0.65, 0.85) * reach,
+                  robot.dh[0][0] + rng.uniform(-0.15, 0.45) * reach])
+    tilt = np.radians(rng.uniform(0, 15))
+    az = rng.uniform(0, 2 * np.pi)
+    up = np.array([np.sin(tilt) * np.cos(az), np.sin(tilt) * np.sin(az), np.cos(tilt)])
+    toward_robot = np.array([0.0, 1.0, 0.0])
+    side = toward_robot - (toward_robot @ up) * up
+    side /= np.linalg.norm(side)
+    side = _rotate_about(up, side, np.radians(rng.uniform(-75, 75)))
+    alpha = np.radians(rng.uniform(95, 135))  # angle between N->P and N->U
+    p_dir = np.cos(alpha) * up + np.sin(alpha) * side
+    length = rng.uniform(0.035, 0.07)
+    return NodeKeypoints(N=N, P=N + length * p_dir, U=N + 0.04 * up, D=N - 0.04 * up)
