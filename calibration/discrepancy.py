@@ -10,29 +10,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from calibration.handeye import rotation_error
 from calibration.refine_types import Observation
 from harvest_core.camera import CameraIntrinsics
 from harvest_core.errors import InputError
-from harvest_core.transforms import Transform
+from harvest_core.transforms import Transform, rotations_from_rotvecs, rotvecs_from_rotations
 
 
 # ----------------------------------------------------------------------------- rotations
-def so3_exp(w: np.ndarray) -> np.ndarray:
-    """Rotation vectors (..., 3) -> matrices (..., 3, 3)."""
-    w = np.asarray(w, float)
-    return Rotation.from_rotvec(w.reshape(-1, 3)).as_matrix().reshape(w.shape[:-1] + (3, 3))
-
-
-def so3_log(R: np.ndarray) -> np.ndarray:
-    """Rotation matrices (..., 3, 3) -> rotation vectors (..., 3). The matrices are products of
-    proper rotations (orthonormal to rounding), so scipy's projection is skipped."""
-    R = np.asarray(R, float)
-    return Rotation.from_matrix(R.reshape(-1, 3, 3), assume_valid=True).as_rotvec().reshape(R.shape[:-2] + (3,))
-
-
 def transposed(R: np.ndarray) -> np.ndarray:
     return np.swapaxes(R, -1, -2)
 
@@ -71,7 +57,7 @@ def measure_board(obs: Observation, intr: CameraIntrinsics, iterations: int = 3)
     J = r0 = None
     for it in range(iterations + 1):
         d = np.concatenate([np.zeros((1, 6)), np.diag(h), -np.diag(h)])
-        Rs = R[None] @ so3_exp(d[:, :3])
+        Rs = R[None] @ rotations_from_rotvecs(d[:, :3])
         ts = t[None] + d[:, 3:]
         r = _pixel_residuals(intr, Rs, ts, pts, uv)
         r0 = r[0]
@@ -79,7 +65,7 @@ def measure_board(obs: Observation, intr: CameraIntrinsics, iterations: int = 3)
         if it == iterations:
             break
         step = np.linalg.lstsq(J, -r0, rcond=None)[0]
-        R = R @ so3_exp(step[:3])
+        R = R @ rotations_from_rotvecs(step[:3])
         t = t + step[3:]
     dof = max(2 * len(pts) - 6, 1)
     s2 = float(r0 @ r0) / dof
@@ -138,15 +124,15 @@ class Problem:
         R_P = RXt @ R_M @ RY[:, None]
         inner = (R_M @ tY[:, None, :, None])[..., 0] + t_M - tX[:, None]
         t_P = (RXt @ inner[..., None])[..., 0]
-        rot = so3_log(self.R_Zt[None] @ R_P)
+        rot = rotvecs_from_rotations(self.R_Zt[None] @ R_P)
         return np.concatenate([rot, t_P - self.t_Z[None]], axis=-1)
 
     @staticmethod
     def unpack(X0: Transform, Y0: Transform, P: np.ndarray):
         """Parameter sets (m, 12) -> batched (RX, tX, RY, tY)."""
         P = np.atleast_2d(P)
-        return (X0.rotation[None] @ so3_exp(P[:, 0:3]), X0.translation[None] + P[:, 3:6],
-                Y0.rotation[None] @ so3_exp(P[:, 6:9]), Y0.translation[None] + P[:, 9:12])
+        return (X0.rotation[None] @ rotations_from_rotvecs(P[:, 0:3]), X0.translation[None] + P[:, 3:6],
+                Y0.rotation[None] @ rotations_from_rotvecs(P[:, 6:9]), Y0.translation[None] + P[:, 9:12])
 
     def e_and_jacobian(self, X0: Transform, Y0: Transform) -> tuple[np.ndarray, np.ndarray]:
         """``e`` (n, 6) at ``(X0, Y0)`` and ``d e / d(w_X, t_X, w_Y, t_Y)`` (n, 6, 12), central differences."""
@@ -161,7 +147,7 @@ class Problem:
     def robot_jacobian(self, X: Transform, Y: Transform) -> np.ndarray:
         """(n, 6, 6): d e_i / d(rho, tau) of the robot-pose errors (base frame)."""
         D = np.concatenate([np.diag(_H), -np.diag(_H)])
-        R_BT = so3_exp(D[:, :3])[:, None] @ self.R_BT[None]
+        R_BT = rotations_from_rotvecs(D[:, :3])[:, None] @ self.R_BT[None]
         t_BT = self.t_BT[None] + D[:, None, 3:]
         args = (X.rotation[None], X.translation[None], Y.rotation[None], Y.translation[None])
         E = self.discrepancy(*args, R_BT=R_BT, t_BT=t_BT)

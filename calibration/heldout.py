@@ -8,7 +8,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from calibration.discrepancy import Pose, Problem, pose_residuals, so3_log
+from calibration.discrepancy import Pose, Problem, pose_residuals
 from calibration.handeye import (
     DEFAULT_OUTLINE_G,
     MIN_SAMPLES,
@@ -20,11 +20,11 @@ from calibration.handeye import (
 from calibration.noise_fit import FitState
 from calibration.refine_types import HeldOutCheck, Observation, RefinedSolution
 from harvest_core.camera import CameraIntrinsics
-from harvest_core.transforms import Transform
+from harvest_core.transforms import Transform, rotvecs_from_rotations
 
 
 def _tangent(X: Transform, Xi: Transform) -> np.ndarray:
-    return np.concatenate([so3_log((X.rotation.T @ Xi.rotation)[None])[0], Xi.translation - X.translation])
+    return np.concatenate([rotvecs_from_rotations((X.rotation.T @ Xi.rotation)[None])[0], Xi.translation - X.translation])
 
 
 def _heldout_error(X, Y, M: Transform, o: Observation, Z: Transform, intr: CameraIntrinsics | None) -> float:

@@ -60,6 +60,20 @@ def rotvec_from_rotation(rotation) -> np.ndarray:
     return _rotation(rotation).as_rotvec()
 
 
+def rotations_from_rotvecs(rotvecs) -> np.ndarray:
+    """Batched Rodrigues: rotation vectors (..., 3) [rad] -> matrices (..., 3, 3), unchecked (for
+    inner loops that build their own inputs; :func:`rotation_from_rotvec` checks one)."""
+    w = np.asarray(rotvecs, dtype=float)
+    return _scipy()[0].from_rotvec(w.reshape(-1, 3)).as_matrix().reshape(w.shape[:-1] + (3, 3))
+
+
+def rotvecs_from_rotations(rotations) -> np.ndarray:
+    """Batched :func:`rotvec_from_rotation`: proper rotation matrices (..., 3, 3) -> rotation
+    vectors (..., 3) [rad], taken as valid (no orthogonalisation)."""
+    r = np.asarray(rotations, dtype=float)
+    return _rotation(r.reshape(-1, 3, 3)).as_rotvec().reshape(r.shape[:-2] + (3,))
+
+
 def _rotation(matrix):
     """A proper rotation matrix as a scipy ``Rotation`` (taken as valid: no orthogonalisation,
     which would cost ten times the conversion; :class:`Transform` checks its rotations)."""

@@ -11,7 +11,9 @@ from harvest_core.transforms import (
     rotation_angle,
     rotation_from_axes,
     rotation_from_rotvec,
+    rotations_from_rotvecs,
     rotvec_from_rotation,
+    rotvecs_from_rotations,
 )
 
 seeds = st.integers(min_value=0, max_value=2**32 - 1)
@@ -123,3 +125,16 @@ def test_look_at_points_z_at_the_target_with_y_down():
     np.testing.assert_allclose(straight_down.rotation[:, 2], [0, 0, -1], atol=1e-12)
     with pytest.raises(InputError, match="coincide"):
         look_at([1, 2, 3], [1, 2, 3])
+
+
+def test_batched_rotation_helpers_agree_with_the_single_ones_and_keep_the_batch_shape():
+    rng = np.random.default_rng(7)
+    w = rng.normal(size=(4, 5, 3))
+    R = rotations_from_rotvecs(w)
+    assert R.shape == (4, 5, 3, 3)
+    assert np.allclose(R[2, 3], rotation_from_rotvec(w[2, 3]), atol=1e-15)
+    back = rotvecs_from_rotations(R)
+    assert back.shape == (4, 5, 3)
+    assert np.allclose(back[1, 4], rotvec_from_rotation(R[1, 4]), atol=1e-15)
+    small = w / np.linalg.norm(w, axis=-1, keepdims=True)  # angle 1 rad < pi: the vector comes back
+    assert np.allclose(rotvecs_from_rotations(rotations_from_rotvecs(small)), small, atol=1e-12)
