@@ -110,6 +110,9 @@ class Cell:
         if moved:  # ... and the robot at rest there
             assert _eventually(lambda: not any(self.r.getTargetQdd()) and not any(self.r.getTargetQd())), \
                 "the receive interface did not see the robot at rest"
+        if any(st["tcp_offset"]):  # ... and the TCP back on the flange (a row that reads the pose at once)
+            assert _eventually(lambda: np.abs(np.array(self.r.getActualTCPPose()) - _flange(self.r.getActualQ()))
+                               .max() < 1e-9), "the receive interface did not see the TCP offset reset"
 
     def expect_refusal(self, name: str, n0: int) -> None:
         """The program stopped with a logged reason naming ``name``."""
