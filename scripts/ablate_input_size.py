@@ -21,11 +21,12 @@ sys.path.insert(0, str(ROOT))
 def main(argv: list[str] | None = None) -> int:
     import torch
 
-    from harvest.sim.scene import render_dataset
+    from harvest.sim.synth_dataset import render_dataset
     from perception.dataset import Dataset
     from perception.detector.infer import Detector
     from perception.detector.model import build_model
-    from perception.evaluation.report import evaluate_detector, headline
+    from perception.evaluation.report import evaluate_detector
+    from perception.evaluation.report_markdown import headline
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--frames", type=int, default=30)

@@ -8,7 +8,8 @@ import pytest
 from perception.dataset import Dataset
 from perception.detector import Detection
 from perception.detector.toy import write_toy_dataset
-from perception.evaluation.report import evaluate, write_report
+from perception.evaluation.figures import evaluate
+from perception.evaluation.report import write_report
 
 
 def perfect(ds, shift=0.0):

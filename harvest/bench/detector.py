@@ -68,7 +68,7 @@ def _rendered(args, n: int, seed: int, distractor_share: float = 0.1):
     import json
 
     from harvest.sim.presets import load_preset
-    from harvest.sim.scene import render_dataset
+    from harvest.sim.synth_dataset import render_dataset
     from perception.dataset import Dataset
 
     # the cache key includes the scene config, so a changed preset or labelling policy re-renders
@@ -95,7 +95,8 @@ def _leaf_false_positives(detector, ds, thr: float, depth_range_m) -> dict:
     """Per selection (those the evaluation compares), the frames of ``ds`` (aimed at leaf
     nodes) whose kept detection lies on no annotated peduncle node."""
     from perception.detector.detection import keep_detections
-    from perception.evaluation.report import depth_filtered, leaf_false_positives, run_detector, selection_ways
+    from perception.evaluation.figures import leaf_false_positives
+    from perception.evaluation.report import depth_filtered, run_detector, selection_ways
 
     preds, _ = run_detector(detector, ds, score_threshold=0.05, progress=False, keep="all")
     sizes = [(s.width, s.height) for s in ds.samples]
