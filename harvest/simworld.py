@@ -54,7 +54,8 @@ class SimWorld:
 
     @classmethod
     def build(cls, config, robot, calibration) -> SimWorld:
-        from harvest.sim.scene import Greenhouse, load_scene_config
+        from harvest.sim.scene import Greenhouse
+        from harvest.sim.scene_config import load_scene_config
 
         gh = Greenhouse.generate(config.sim.greenhouse_seed, load_scene_config(config.sim.scene))
         X_T_C = config.sim.X_T_C.transform() if config.sim.X_T_C else default_X_T_C()

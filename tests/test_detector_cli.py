@@ -11,7 +11,7 @@ from harvest.cli import main
 
 @pytest.fixture(scope="module")
 def testset(tmp_path_factory):
-    from harvest.sim.scene import render_dataset
+    from harvest.sim.synth_dataset import render_dataset
 
     root = tmp_path_factory.mktemp("synth") / "test"
     render_dataset(root, 3, seed=5003, progress=False)  # a seed never used in training

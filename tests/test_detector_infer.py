@@ -14,7 +14,7 @@ SHIPPED = Path(__file__).resolve().parents[1] / "models" / "detector_light.pt"
 
 @pytest.fixture(scope="module")
 def frame(tmp_path_factory):
-    from harvest.sim.scene import render_dataset
+    from harvest.sim.synth_dataset import render_dataset
 
     root = tmp_path_factory.mktemp("synth") / "ds"
     render_dataset(root, 1, seed=5000, progress=False)  # a seed never used in training

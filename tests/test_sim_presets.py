@@ -11,7 +11,8 @@ import pytest
 
 from harvest.sim.plant import angle_deg
 from harvest.sim.presets import BAND_LABELS, alpha_up_band, band_order, harmonic_mean, load_preset
-from harvest.sim.scene import Greenhouse, SceneConfig, load_scene_config
+from harvest.sim.scene import Greenhouse
+from harvest.sim.scene_config import SceneConfig, load_scene_config
 from harvest_core.errors import ConfigError
 
 # Hashes of the generated geometry, computed BEFORE the presets were added (issue 23), so

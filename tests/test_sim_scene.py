@@ -7,7 +7,8 @@ import pytest
 
 from harvest.sim import geometry as geom
 from harvest.sim.plant import angle_deg
-from harvest.sim.scene import Greenhouse, SceneConfig
+from harvest.sim.scene import Greenhouse
+from harvest.sim.scene_config import SceneConfig
 from harvest.sim.viewpoints import camera_pose_for
 from harvest_core.camera import CameraIntrinsics
 
@@ -183,7 +184,7 @@ def test_cli_writes_a_readable_dataset_and_refuses_a_non_empty_folder(tmp_path, 
 
 
 def test_scene_configs_load_and_match_the_defaults():
-    from harvest.sim.scene import load_scene_config
+    from harvest.sim.scene_config import load_scene_config
     from harvest_core.errors import ConfigError
 
     assert load_scene_config("default") == SceneConfig()
@@ -195,7 +196,7 @@ def test_scene_configs_load_and_match_the_defaults():
 
 
 def test_dataset_is_deterministic_for_a_seed(tmp_path):
-    from harvest.sim.scene import render_dataset
+    from harvest.sim.synth_dataset import render_dataset
 
     small = CameraIntrinsics.l515_color_1280x720().scaled(0.25)
     kw = dict(frames=2, noise="l515", config=SMALL, intrinsics=small, progress=False, distractor_share=0.34)
@@ -207,7 +208,7 @@ def test_dataset_is_deterministic_for_a_seed(tmp_path):
 
 
 def test_unknown_config_key_is_an_error(tmp_path):
-    from harvest.sim.scene import load_scene_config
+    from harvest.sim.scene_config import load_scene_config
     from harvest_core.errors import ConfigError
 
     bad = tmp_path / "bad.yaml"
@@ -217,7 +218,7 @@ def test_unknown_config_key_is_an_error(tmp_path):
 
 
 def test_leaf_aimed_frames_can_be_distractor_only(tmp_path):
-    from harvest.sim.scene import render_dataset
+    from harvest.sim.synth_dataset import render_dataset
     from perception.dataset import Dataset
 
     small = CameraIntrinsics.l515_color_1280x720().scaled(0.25)
@@ -250,7 +251,7 @@ def test_leaf_nodes_in_view_are_listed_with_their_pixels(gh):
 
 
 def test_datasets_label_what_can_be_seen_in_every_row(tmp_path):
-    from harvest.sim.scene import labelled, render_dataset
+    from harvest.sim.synth_dataset import labelled, render_dataset
     from perception.dataset import Dataset
 
     small = CameraIntrinsics.l515_color_1280x720().scaled(0.25)

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from harvest.sim.plant import angle_deg
-from harvest.sim.scene import Greenhouse, SceneConfig
+from harvest.sim.scene import Greenhouse
+from harvest.sim.scene_config import SceneConfig
 from harvest.sim.viewpoints import camera_pose_for, canonical_direction
 from harvest_core.errors import InputError
 from harvest_core.transforms import look_at

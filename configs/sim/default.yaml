@@ -1,4 +1,4 @@
-# Synthetic greenhouse (harvest.sim.scene.SceneConfig). Lengths in metres unless the key
+# Synthetic greenhouse (harvest.sim.scene_config.SceneConfig). Lengths in metres unless the key
 # says mm; angles in degrees. `harvest synth --config default` uses this file; other files
 # in this folder can change any key (unknown keys are errors). Its plant ranges are the stress
 # preset's (stress.yaml: the same scenes); paper.yaml holds plants anchored in measurements.

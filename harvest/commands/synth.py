@@ -43,7 +43,8 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from harvest.sim.scene import load_scene_config, render_dataset
+    from harvest.sim.scene_config import load_scene_config
+    from harvest.sim.synth_dataset import render_dataset
     from harvest_core.errors import InputError
 
     viewpoints = [v.strip() for v in args.viewpoints.split(",") if v.strip()]

@@ -52,7 +52,7 @@ def harmonic_mean(values) -> float:
 
 def load_preset(name: str | None):
     """``(name, SceneConfig)`` of a preset name or YAML path (None: ``default``)."""
-    from harvest.sim.scene import load_scene_config
+    from harvest.sim.scene_config import load_scene_config
 
     name = name or "default"
     return name, load_scene_config(name)
