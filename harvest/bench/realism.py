@@ -73,14 +73,14 @@ def _robust_sigma(x) -> float:
 
 def _views(gh, rng, n: int, viewpoint_offset: int = 0):
     """(node, viewpoint, X_W_C) for up to ``n`` harvest-row targets of ``gh``."""
-    from harvest.bench.pose3d import _camera_pose
+    from harvest.bench.pose3d.cases import camera_pose
 
     targets = [nd for nd in gh.nodes if nd.row in gh.config.target_rows]
     rng.shuffle(targets)
     out = []
     for k, node in enumerate(targets[:n]):
         vp = VIEWS[(k + viewpoint_offset) % len(VIEWS)]
-        X = _camera_pose(gh, node, vp, rng)
+        X = camera_pose(gh, node, vp, rng)
         if X is not None:
             out.append((node, vp, X))
     return out

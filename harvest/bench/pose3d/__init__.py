@@ -33,6 +33,9 @@ MAE / MRE pairs give: 68 / 120 deg) beside the errors' MAE / MRE ratio.
 
 Done when: improved MAE <= 0.5 x paper MAE on l515 for both angles; the 3D stage's median
 time <= 20 ms per node (each method).
+
+Here: the arguments and the run (estimate, then tables and criteria); the views are made in
+:mod:`harvest.bench.pose3d.cases`, the error summaries and plots in :mod:`harvest.bench.pose3d.summary`.
 """
 
 from __future__ import annotations
@@ -41,13 +44,12 @@ import time
 
 import numpy as np
 
-HELP = "3D stage: paper vs improved angle errors on synthetic nodes (noise, viewpoint, w sweep)"
+from harvest.bench.pose3d.cases import METHODS, NOISES, VIEW_ORDER, W_DEFAULT, W_SWEEP, node_cases
+from harvest.bench.pose3d.summary import error_summary, mae_pair, write_plots
 
-NOISES = ("l515", "d435", "ideal")
-METHODS = ("paper", "improved")
-W_SWEEP = (0.0, 0.01, 0.03, 0.05, 0.1)
-W_DEFAULT = 0.03
-VIEW_ORDER = ("V1", "V2", "V3", "V4", "V5", "random")
+__all__ = ["HELP", "METHODS", "NOISES", "VIEW_ORDER", "W_DEFAULT", "W_SWEEP", "add_arguments", "run"]
+
+HELP = "3D stage: paper vs improved angle errors on synthetic nodes (noise, viewpoint, w sweep)"
 
 
 def add_arguments(p) -> None:
@@ -59,96 +61,6 @@ def add_arguments(p) -> None:
     from harvest.sim.presets import add_preset_argument
 
     add_preset_argument(p)
-
-
-def _crop_intrinsics(full, size: int):
-    from harvest_core.camera import CameraIntrinsics
-
-    w, h = min(size, full.width), min(size, full.height)
-    u0, v0 = (full.width - w) // 2, (full.height - h) // 2
-    return CameraIntrinsics(w, h, full.fx, full.fy, full.ppx - u0, full.ppy - v0, full.model, full.coeffs)
-
-
-def _camera_pose(gh, node, viewpoint, rng):
-    """A pose for ``viewpoint`` on the aisle side, not inside geometry (None after 12 tries)."""
-    from harvest.sim.viewpoints import camera_pose_for
-
-    for _ in range(12):
-        X = camera_pose_for(node, viewpoint, None, rng)
-        eye = X.translation
-        toward = eye - node.N
-        if toward @ node.aisle_dir < 0.1 * np.linalg.norm(toward):
-            continue
-        if eye[2] < 0.15 or gh.mesh.distance_to(eye) < 0.04:
-            continue
-        return X
-    return None
-
-
-def _cases(n_nodes: int, per_gh: int, seed: int, crop: int, noises, pbar, stats: dict, scene=None):
-    """Yield (viewpoint, annotation, {noise: frame}) for ``n_nodes`` target nodes."""
-    import dataclasses
-
-    from harvest.sim.depth_noise import apply_depth_noise
-    from harvest.sim.render import Lighting
-    from harvest.sim.scene import Greenhouse
-    from harvest_core.camera import CameraIntrinsics
-
-    intr = _crop_intrinsics(CameraIntrinsics.l515_color_1280x720(), crop)
-    made, g = 0, 0
-    skipped = stats.setdefault("skipped", {"no_pose": 0, "not_in_view": 0, "keypoint_outside": 0})
-    while made < n_nodes:
-        gh_seed = int(np.random.SeedSequence([seed, g, 0x3D]).generate_state(1)[0])
-        g += 1
-        stats["greenhouses"] = g
-        gh = Greenhouse.generate(gh_seed, scene)
-        rng = np.random.default_rng([seed, g, 1])
-        targets = [n for n in gh.nodes if n.row in gh.config.target_rows]
-        rng.shuffle(targets)
-        for node in targets[:per_gh]:
-            if made >= n_nodes:
-                break
-            viewpoint = VIEW_ORDER[made % len(VIEW_ORDER)]
-            X = _camera_pose(gh, node, viewpoint, rng)
-            if X is None:
-                skipped["no_pose"] += 1
-                continue
-            frame, anns, out = gh.render_full(X, intr, "ideal", rng, viewpoint=viewpoint,
-                                              target_node_id=node.node_id,
-                                              lighting=Lighting.random(rng, shadows=False))
-            ann = next((a for a in anns if a.extra.get("node_id") == node.node_id), None)
-            if ann is None:
-                skipped["not_in_view"] += 1
-                continue
-            if np.any(ann.visibility == 0):
-                skipped["keypoint_outside"] += 1
-                continue
-            frames = {}
-            for noise in noises:
-                if noise == "ideal":
-                    frames[noise] = frame
-                else:
-                    depth = apply_depth_noise(out.depth_m, noise, intr, rng, albedo=out.albedo_lum,
-                                              cos_incidence=out.cos_incidence)
-                    frames[noise] = dataclasses.replace(frame, depth_m=depth.astype(np.float32))
-            made += 1
-            pbar.update(1)
-            yield viewpoint, ann, frames
-
-
-def _summary(err_up, err_down, truth_up, truth_down, failed):
-    e_up, e_dn = np.asarray(err_up, float), np.asarray(err_down, float)
-    n = len(e_up)
-    out = {"n": n, "failed": int(failed), "failed_share": failed / max(n + failed, 1)}
-    if n:
-        out.update(
-            mae_up_deg=float(e_up.mean()), mae_down_deg=float(e_dn.mean()),
-            mre_up_pct=float(np.mean(e_up / np.asarray(truth_up)) * 100),
-            mre_down_pct=float(np.mean(e_dn / np.asarray(truth_down)) * 100),
-            median_up_deg=float(np.median(e_up)), median_down_deg=float(np.median(e_dn)),
-            p90_up_deg=float(np.percentile(e_up, 90)), p90_down_deg=float(np.percentile(e_dn, 90)),
-        )
-    return out
 
 
 def run(args):
@@ -171,7 +83,7 @@ def run(args):
     t_start = time.perf_counter()
     with tqdm(total=n_nodes, desc="pose3d bench", unit="node") as pbar:
         for idx, (viewpoint, ann, frames) in enumerate(
-                _cases(n_nodes, args.views_per_greenhouse, args.seed, args.crop, noises, pbar, stats, scene)):
+                node_cases(n_nodes, args.views_per_greenhouse, args.seed, args.crop, noises, pbar, stats, scene)):
             up_true, down_true = np.degrees(angles_from_points(ann.keypoints_3d_C))
             all_visible = bool(np.all(ann.visibility == 2))
             for noise, frame in frames.items():
@@ -206,7 +118,7 @@ def run(args):
                and (viewpoint is None or r[4] == viewpoint) and (not visible_only or r[5])
                and (nodes is None or r[0] in nodes) and (band is None or alpha_up_band(r[9]) == band)]
         good = [r for r in sel if r[6]]
-        out = _summary([r[7] for r in good], [r[8] for r in good], [r[9] for r in good], [r[10] for r in good],
+        out = error_summary([r[7] for r in good], [r[8] for r in good], [r[9] for r in good], [r[10] for r in good],
                        len(sel) - len(good))
         if good:
             e_n = np.asarray([r[12] for r in good]) * 1e3
@@ -268,7 +180,7 @@ def run(args):
             sweep = {str(w): select(noise, method, w=w) for w in W_SWEEP}
             fig_noise[method] = {"all": s, "both_posed": sb, "all_visible": sv, "by_viewpoint": per_view,
                                  "by_alpha_up_band": per_band, "w_sweep": sweep}
-            band_table.add(noise, method, *[_pair(per_band[b]) for b in bands])
+            band_table.add(noise, method, *[mae_pair(per_band[b]) for b in bands])
             main.add(noise, method, s["n"], 100 * s["failed_share"], s.get("mae_up_deg", np.nan),
                      s.get("mae_down_deg", np.nan),
                      f"{s.get('median_up_deg', np.nan):.2f}/{s.get('median_down_deg', np.nan):.2f}",
@@ -310,8 +222,8 @@ def run(args):
                 stem_table.add(noise, method, len(dropped[2]), float(np.mean(dropped[2])) if dropped[2] else np.nan,
                                len(dropped[1]), float(np.mean(dropped[1])) if dropped[1] else np.nan)
             vis_table.add(noise, method, sv["n"], sv.get("mae_up_deg", np.nan), sv.get("mae_down_deg", np.nan))
-            view_table.add(noise, method, *[_pair(per_view[v]) for v in VIEW_ORDER])
-            sweep_table.add(noise, method, *[f"{_pair(sweep[str(w)])} ({100 * sweep[str(w)]['failed_share']:.0f}%)"
+            view_table.add(noise, method, *[mae_pair(per_view[v]) for v in VIEW_ORDER])
+            sweep_table.add(noise, method, *[f"{mae_pair(sweep[str(w)])} ({100 * sweep[str(w)]['failed_share']:.0f}%)"
                                              for w in W_SWEEP])
     ratio = {}
     if "l515" in noises:
@@ -350,7 +262,7 @@ def run(args):
     if not args.no_plots and args.json:
         from pathlib import Path
 
-        paths = _plots(figures, noises, Path(args.json))
+        paths = write_plots(figures, noises, Path(args.json))
         figures["plots"] = [str(p) for p in paths]
         notes.append("plots: " + ", ".join(str(p) for p in paths))
     elif not args.no_plots:
@@ -360,57 +272,3 @@ def run(args):
                        baseline="the paper's 3D stage (Ci et al. 2.2.3: discs w*d, open3d radius outlier removal, "
                                 "centroids) on the same frames and keypoints",
                        notes=notes, passed=passed)
-
-
-def _pair(s: dict) -> str:
-    if not s.get("n"):
-        return "-"
-    return f"{s['mae_up_deg']:.1f}/{s['mae_down_deg']:.1f}"
-
-
-def _plots(figures: dict, noises, json_path):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    out = []
-    stem = json_path.with_suffix("")
-    fig, axes = plt.subplots(1, len(noises), figsize=(4.2 * len(noises), 3.6), squeeze=False, sharey=True)
-    for ax, noise in zip(axes[0], noises):
-        for method, color in (("paper", "tab:red"), ("improved", "tab:blue")):
-            sweep = figures["by_noise"][noise][method]["w_sweep"]
-            for key, style in (("mae_up_deg", "-o"), ("mae_down_deg", "--s")):
-                ys = [sweep[str(w)].get(key, np.nan) for w in W_SWEEP]
-                ax.plot(W_SWEEP, ys, style, color=color, label=f"{method} {key.split('_')[1]}")
-        ax.set_title(noise)
-        ax.set_xlabel("w (disc radius / box diagonal)")
-        ax.grid(alpha=0.3)
-    axes[0][0].set_ylabel("MAE [deg]")
-    axes[0][0].legend(fontsize=7)
-    fig.tight_layout()
-    path = stem.parent / f"{stem.name}_error_vs_w.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    out.append(path)
-
-    fig, axes = plt.subplots(1, len(noises), figsize=(4.2 * len(noises), 3.6), squeeze=False, sharey=True)
-    x = np.arange(len(VIEW_ORDER))
-    for ax, noise in zip(axes[0], noises):
-        for k, (method, color) in enumerate((("paper", "tab:red"), ("improved", "tab:blue"))):
-            per_view = figures["by_noise"][noise][method]["by_viewpoint"]
-            up = [per_view[v].get("mae_up_deg", np.nan) for v in VIEW_ORDER]
-            dn = [per_view[v].get("mae_down_deg", np.nan) for v in VIEW_ORDER]
-            ax.bar(x + (k - 0.5) * 0.4 - 0.1, up, 0.2, color=color, label=f"{method} up")
-            ax.bar(x + (k - 0.5) * 0.4 + 0.1, dn, 0.2, color=color, alpha=0.5, label=f"{method} down")
-        ax.set_xticks(x, VIEW_ORDER)
-        ax.set_title(noise)
-        ax.grid(alpha=0.3, axis="y")
-    axes[0][0].set_ylabel("MAE [deg] (w = 0.03)")
-    axes[0][0].legend(fontsize=7)
-    fig.tight_layout()
-    path = stem.parent / f"{stem.name}_error_vs_viewpoint.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    out.append(path)
-    return out
