@@ -40,8 +40,11 @@ def _eventually(predicate, timeout_s: float = 3.0) -> bool:
 
 
 def _standing(x) -> bool:
-    """The robot stands (the receive interface may lag the control one by a package or two)."""
-    return _eventually(lambda: max(abs(v) for v in x.r.getActualQd()) == 0.0, 0.5)
+    """The robot stands: no speed and no acceleration (the receive interface may lag the control
+    one by a package or two, and the package in which a move's speed reaches zero still carries
+    the last deceleration)."""
+    return _eventually(lambda: max(abs(v) for v in x.r.getActualQd()) == 0.0
+                       and max(abs(v) for v in x.r.getTargetQdd()) == 0.0, 0.5)
 
 
 def _flange(q) -> np.ndarray:
