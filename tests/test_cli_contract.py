@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import torch
 import yaml
-from test_perception_pose3d import make_scene
+from pose3d_scenes import make_scene
 
 from harvest.cli import EXIT_HARDWARE, EXIT_INPUT, EXIT_PARTIAL, main
 from perception.dataset import DatasetWriter, NodeAnnotation

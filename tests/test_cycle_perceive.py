@@ -31,7 +31,7 @@ class _Keypoints:
 
 
 def test_a_peduncle_seen_end_on_or_a_fit_the_camera_sees_through_is_not_trusted(sim_config):
-    from test_perception_pose3d import _plate_over_node, make_scene
+    from pose3d_scenes import make_scene, plate_over_node
 
     from harvest.cycle import View, perceive
     from harvest_core.transforms import Transform
@@ -44,7 +44,7 @@ def test_a_peduncle_seen_end_on_or_a_fit_the_camera_sees_through_is_not_trusted(
                           (make_scene(alpha_up_deg=70.0, noise_rel=0.004, seed=3), "plate")):
         frame, kp, box, points = scene
         if change == "plate":
-            frame = _plate_over_node(frame, kp, points, edge_px=3)
+            frame = plate_over_node(frame, kp, points, edge_px=3)
         view = View("V1", np.zeros(6), Transform.identity(), X_B_C, frame)
         looks.append(perceive(view, _Keypoints(kp, box), None, pc))
     assert looks[0].quality_ok, looks[0].quality_reason
@@ -60,7 +60,7 @@ def test_a_slanted_peduncle_is_trusted_when_its_depth_leaves_the_node_continuous
     """A peduncle 50 deg out of the image plane, seen with clean depth, is measured well: it is
     trusted up to ``slanted_peduncle_deg`` when its band is depth-connected to N, and not at all
     with that disabled; a slanted fit whose band is not connected to N (an occluder's) is not."""
-    from test_perception_pose3d import make_scene
+    from pose3d_scenes import make_scene
 
     from harvest.cycle import View, peduncle_connected, perceive, plausibility
     from harvest_core.transforms import Transform
@@ -115,7 +115,7 @@ def test_the_aim_check_measures_from_where_the_scan_aimed_not_from_the_last_esti
     """A second view is aimed at the first view's estimate; if that estimate was a wrong
     node, the next one must still be judged against the scan's aim point (the row map), or
     the views could walk away from the node one estimate at a time."""
-    from test_perception_pose3d import make_scene
+    from pose3d_scenes import make_scene
 
     from harvest.cycle import View, perceive
     from harvest_core.transforms import Transform
@@ -140,7 +140,7 @@ def test_the_aim_check_measures_from_where_the_scan_aimed_not_from_the_last_esti
 def test_a_detection_away_from_where_the_camera_was_aimed_is_not_chosen(sim_config):
     """A view aimed at a node chooses a detection near it or none: a neighbour on the same
     plant (150-250 mm away) is never chosen in its place (perception.max_pick_offset_mm)."""
-    from test_perception_pose3d import make_scene
+    from pose3d_scenes import make_scene
 
     from harvest.cycle import View, perceive
     from harvest_core.transforms import Transform

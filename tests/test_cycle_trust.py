@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_perception_pose3d import make_scene
+from pose3d_scenes import make_scene
 
 from harvest.cell import PerceptionSection
 from harvest.cycle.keypoints import Candidate

@@ -6,7 +6,7 @@ import json
 
 import numpy as np
 import pytest
-from test_perception_pose3d import erase_peduncle, make_scene
+from pose3d_scenes import erase_peduncle, make_scene
 
 from harvest.cli import main
 from perception.dataset import DatasetWriter, NodeAnnotation
