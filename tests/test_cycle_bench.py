@@ -8,7 +8,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from harvest.bench.harvest import evaluate_cut, run
+from harvest.bench.harvest import run
+from harvest.bench.harvest.truth import evaluate_cut
 from harvest.planning.cut_tolerance import CutMargins
 from harvest.robot import RobotModel
 from harvest_core.transforms import Transform, rotation_from_axes, rotation_from_rotvec
@@ -65,7 +66,7 @@ def test_quick_run_reports_the_figures_and_criteria(tmp_path):
     rows = result.figures["per_node"]["ground_truth"]
     assert all(r["message"] for r in rows)  # every outcome says why, harvested or not
     # every node not cut within tolerance has a cause, and the causes add up
-    from harvest.bench.harvest import CAUSES, _cut_own_node
+    from harvest.bench.harvest.rows import CAUSES, _cut_own_node
 
     assert all((r["cause"] == "none") == _cut_own_node(r) for r in rows)
     assert all(r["cause"] in CAUSES for r in rows if r["cause"] != "none")
@@ -94,7 +95,7 @@ def test_rows_are_pooled_and_listed(tmp_path):
 
 
 def test_a_neighbour_cut_does_not_count_for_the_node_aimed_at():
-    from harvest.bench.harvest import _figures, _why
+    from harvest.bench.harvest.rows import _figures, _why
 
     def row(node, cut, ok=True, outcome="harvested"):
         return {"node_id": node, "cut_node_id": cut, "reachable": True, "outcome": outcome, "within_tolerance": ok,

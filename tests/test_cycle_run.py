@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from harvest.arm.simulated import Fault, SimulatedArm
-from harvest.bench.harvest import evaluate_cut
+from harvest.bench.harvest.truth import evaluate_cut
 from harvest.cell import build_cell, load_cell_config
 from harvest.cycle import CycleAborted, HarvestCycle, Outcome, State
 from harvest.cyclelog import CycleLog, read_log

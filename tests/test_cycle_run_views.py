@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from test_cycle_run import HARVESTABLE
 
-from harvest.bench.harvest import evaluate_cut
+from harvest.bench.harvest.truth import evaluate_cut
 from harvest.cell import build_cell, load_cell_config
 from harvest.cycle import Doubt, HarvestCycle, Outcome, State, ViewFailure
 from harvest.cyclelog import CycleLog, read_log

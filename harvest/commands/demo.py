@@ -130,7 +130,7 @@ def _against_truth(cell, results) -> dict:
     """Simulator only: each planned cut against the true node nearest to its N (as the benchmark)."""
     import numpy as np
 
-    from harvest.bench.harvest import evaluate_cut
+    from harvest.bench.harvest.truth import evaluate_cut
     from harvest.simworld import row_nodes
 
     if cell.world is None:
