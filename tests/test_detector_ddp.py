@@ -15,8 +15,9 @@ from test_detector_train import tiny_config
 
 from perception.detector.config import load_detector_config
 from perception.detector.model import build_model, read_torch_file
+from perception.detector.ranks import weights_digest
 from perception.detector.toy import write_toy_dataset
-from perception.detector.train import CHECKPOINT, RANKS, save_config, weights_digest
+from perception.detector.train import CHECKPOINT, RANKS, save_config
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -1,7 +1,8 @@
 """Keypoint R-CNN peduncle-node detector (torchvision): configs, model, data, training, inference.
 
-Importing this package is cheap; torch is imported by ``model``, ``data``, ``train`` and
-``infer`` only. The output value :class:`Detection` lives in ``detection`` (numpy only).
+Importing this package is cheap; torch is imported by ``model``, ``data``, ``train`` (with
+``ranks``, its torchrun helpers) and ``infer`` only. The output value :class:`Detection`
+lives in ``detection`` (numpy only).
 """
 
 from perception.detector.detection import Detection

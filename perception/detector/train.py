@@ -32,7 +32,6 @@ different ones are an error). Uses CUDA when present.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import os
@@ -51,6 +50,10 @@ from harvest_core.errors import DatasetError
 from perception.detector.config import DetectorConfig
 from perception.detector.data import KeypointDataset, collate, dataset_summary, format_summary
 from perception.detector.model import WeightsError, build_model, init_weights, load_pretrained_backbone, read_torch_file
+from perception.detector.ranks import agree_to_stop, average_over_ranks, compare_ranks, weights_digest
+
+__all__ = ["CHECKPOINT", "CONFIG", "METRICS", "RANKS", "WEIGHTS", "for_fine_tuning", "lr_factor", "save_config",
+           "train", "weights_digest"]
 
 CHECKPOINT, WEIGHTS, METRICS, CONFIG, RANKS = "checkpoint.pt", "weights.pt", "metrics.jsonl", "config.yaml", "ranks.json"
 
@@ -99,17 +102,6 @@ def _ignore_stop_signals(_worker_id: int) -> None:
     dies."""
     for sig in _StopRequest.SIGNALS:
         signal.signal(sig, signal.SIG_IGN)
-
-
-def weights_digest(model: torch.nn.Module) -> str:
-    """SHA-256 of every tensor of the model's state (names, shapes and bytes, on the CPU)."""
-    h = hashlib.sha256()
-    for k, v in model.state_dict().items():
-        t = v.detach().cpu().contiguous()
-        h.update(k.encode())
-        h.update(str(tuple(t.shape)).encode())
-        h.update(t.numpy().tobytes() if t.dtype != torch.bfloat16 else t.float().numpy().tobytes())
-    return h.hexdigest()
 
 
 def for_fine_tuning(config: DetectorConfig) -> DetectorConfig:
@@ -322,7 +314,7 @@ def train(config: DetectorConfig, data: str | Path | list, out: str | Path, *, r
                     torch.nn.utils.clip_grad_norm_(params, tc.clip_grad_norm)
                 opt.step()
                 if bn_stats:
-                    _average_over_ranks(bn_stats)
+                    average_over_ranks(bn_stats)
                 it += 1
                 history.append(loss.item())
                 if bar is not None:
@@ -333,7 +325,7 @@ def train(config: DetectorConfig, data: str | Path | list, out: str | Path, *, r
                            **{k: v.item() for k, v in losses.items()}, "seconds": time.time() - t0}
                     metrics_file.write(json.dumps(row) + "\n")
                     metrics_file.flush()
-                stopping = _agree(stop.signal is not None, distributed)
+                stopping = agree_to_stop(stop.signal is not None, distributed)
                 if main and (it % tc.checkpoint_every == 0 or it == total or stopping):
                     _checkpoint(model, opt, it, out, weights_dtype, init_info)
                     saved_at = it
@@ -346,7 +338,7 @@ def train(config: DetectorConfig, data: str | Path | list, out: str | Path, *, r
                 if main and saved_at != it:
                     _checkpoint(model, opt, it, out, weights_dtype, init_info)
         if distributed:
-            digests = _compare_ranks(model, out if main else None, it)
+            digests = compare_ranks(model, out / RANKS if main else None, it)
     finally:
         if bar is not None:
             bar.close()
@@ -358,46 +350,6 @@ def train(config: DetectorConfig, data: str | Path | list, out: str | Path, *, r
             dist.destroy_process_group()
     return {"iterations": it, "start": start, "losses": history, "seconds": time.time() - t0, "run": str(out),
             "dataset": summary_data, "init": init_info, "stopped_by": stopped_by, "rank_digests": digests}
-
-
-def _average_over_ranks(tensors: list[torch.Tensor]) -> None:
-    """Replace each tensor by its mean over the ranks (one all-reduce)."""
-    import torch.distributed as dist
-    from torch._utils import _flatten_dense_tensors, _unflatten_dense_tensors
-
-    flat = _flatten_dense_tensors(tensors)
-    dist.all_reduce(flat)
-    flat /= dist.get_world_size()
-    for t, mean in zip(tensors, _unflatten_dense_tensors(flat, tensors)):
-        t.copy_(mean)
-
-
-def _agree(flag: bool, distributed: bool) -> bool:
-    """Whether any rank was asked to stop (every rank stops at the same iteration)."""
-    if not distributed:
-        return flag
-    import torch.distributed as dist
-
-    t = torch.tensor([1.0 if flag else 0.0])
-    dist.all_reduce(t, op=dist.ReduceOp.MAX)
-    return bool(t.item() > 0)
-
-
-def _compare_ranks(model, out: Path | None, iteration: int) -> list[str]:
-    """Gather every rank's :func:`weights_digest`; rank 0 (``out`` given) writes them to
-    ``ranks.json``. Raises when they differ: DistributedDataParallel must keep them equal."""
-    import torch.distributed as dist
-
-    digests: list = [None] * dist.get_world_size()
-    dist.all_gather_object(digests, weights_digest(model))
-    same = len(set(digests)) == 1
-    if out is not None:
-        (out / RANKS).write_text(json.dumps({"world_size": len(digests), "iteration": iteration,
-                                             "weights_sha256": digests, "identical": same}, indent=1))
-    if not same:
-        raise RuntimeError(f"the {len(digests)} ranks ended with different weights at iteration {iteration}: "
-                           f"{digests} (a DistributedDataParallel bug)")
-    return digests
 
 
 def _checkpoint(model, opt, iteration: int, out: Path, weights_dtype: torch.dtype, init_info=None) -> None:
