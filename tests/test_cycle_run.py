@@ -91,6 +91,21 @@ def test_a_fault_mid_cycle_stops_the_arm_and_keeps_the_log(sim_config, tmp_path,
     cell.close()
 
 
+START_BUDGET_S = 300.0
+"""How long a `harvest run` child may take to write its first records: alone it takes 3-5 s
+(imports, the scene, two cycles); a soak beside busy processes and other jobs saw over 60 s.
+Only a precondition waits this long: the behaviour under test is asserted after it."""
+
+
+def _wait_for_records(proc, log: Path, n_lines: int) -> None:
+    """Wait until ``log`` holds ``n_lines`` lines; fail clearly if the child ends or takes too long."""
+    deadline = time.monotonic() + START_BUDGET_S
+    while not (log.exists() and log.read_bytes().count(b"\n") >= n_lines):
+        assert proc.poll() is None, f"`harvest run` ended (code {proc.returncode}) before writing {n_lines} lines"
+        assert time.monotonic() < deadline, f"`harvest run` wrote no {n_lines} lines in {START_BUDGET_S:.0f} s"
+        time.sleep(0.02)
+
+
 def test_kill_9_during_a_run_leaves_a_readable_log(tmp_path):
     log = tmp_path / "cycles.jsonl"
     env = dict(os.environ, PYTHONPATH=str(REPO))
@@ -98,11 +113,7 @@ def test_kill_9_during_a_run_leaves_a_readable_log(tmp_path):
                              "--nodes", "12", "--log", str(log), "--quiet"], cwd=REPO, env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            if log.exists() and log.read_bytes().count(b"\n") >= 3:  # run_start + 2 cycles
-                break
-            time.sleep(0.02)
+        _wait_for_records(proc, log, 3)  # run_start + 2 cycles
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(timeout=10)
     finally:
@@ -122,9 +133,7 @@ def test_ctrl_c_stops_the_arm_and_ends_the_run(tmp_path):
                              "--nodes", "25", "--log", str(log)], cwd=REPO, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and not (log.exists() and log.read_bytes().count(b"\n") >= 2):
-            time.sleep(0.01)
+        _wait_for_records(proc, log, 2)  # run_start + 1 cycle
         proc.send_signal(signal.SIGINT)
         out, _ = proc.communicate(timeout=30)
     finally:
