@@ -80,8 +80,8 @@ def test_evaluate_colour_only_and_a_bad_depth_range(testset, tmp_path, capsys):
 @pytest.mark.slow
 def test_bench_detector_quick_judges_each_selection(testset, tmp_path, capsys):
     out = tmp_path / "bench.json"
-    assert main(["bench", "detector", "--quick", "--data", str(testset), "--leaf-frames", "2", "--cache",
-                 str(tmp_path / "cache"), "--json", str(out)]) == 0
+    assert main(["bench", "detector", "--quick", "--data", str(testset), "--leaf-frames", "2", "--timing-images",
+                 "1", "--cache", str(tmp_path / "cache"), "--json", str(out)]) == 0
     figures = json.loads(out.read_text())
     assert figures["figures"]["test_set"]["images"] == 3
     passed = figures["criteria"]
@@ -92,6 +92,7 @@ def test_bench_detector_quick_judges_each_selection(testset, tmp_path, capsys):
     assert all(a["n_frames"] == 2 for a in leaf["selections"].values())  # every frame is aimed at a leaf node
     assert any(k.startswith("leaf-node detections") and "aimed, depth range, 2 frames" in k for k in passed)
     t = figures["figures"]["timing_ms"]
+    assert t["light"]["n"] == 2 and t["paper_random_weights"]["n"] == 1  # --timing-images 1: one image, light twice
     assert t["paper_over_light"] > 1.0  # ResNet50-FPN at 800 px is slower than the light model
     # the shipped test-time flip is measured against one pass of the same weights
     flip = figures["figures"]["flip_vs_one_pass"]

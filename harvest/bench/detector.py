@@ -35,6 +35,7 @@ import numpy as np
 
 from harvest.bench.common import BenchResult, Table, Timer
 from harvest.commands.evaluate import add_depth_arguments, depth_range
+from harvest_core.errors import InputError
 
 HELP = "detector accuracy on held-out synthetic scenes and light vs paper inference time"
 DEFAULT_WEIGHTS = Path(__file__).resolve().parents[2] / "models" / "detector_light.pt"
@@ -57,6 +58,9 @@ def add_arguments(p) -> None:
     p.add_argument("--leaf-frames", type=int, default=None,
                    help="frames aimed at leaf (petiole) nodes, rendered from --test-seed + 1, for the leaf "
                         "false-positive figure (default 50, --quick 10; 0: only the test set's own)")
+    p.add_argument("--timing-images", type=int, default=None,
+                   help="1280x720 test images to time each model on (default 15, --quick 5; the paper model "
+                        "on at most 4 / 2 of them)")
     add_depth_arguments(p)
     from harvest.sim.presets import add_preset_argument
 
@@ -123,6 +127,9 @@ def run(args) -> BenchResult:
     from perception.detector.infer import Detector
     from perception.evaluation.report import evaluate_detector
 
+    n_time = args.timing_images if args.timing_images is not None else (5 if args.quick else 15)
+    if n_time < 1:
+        raise InputError(f"--timing-images must be at least 1, got {n_time}")
     torch.set_num_threads(2)
     preset = "dataset " + str(args.data) if args.data else (getattr(args, "preset", None) or "default")
     n = args.frames or (30 if args.quick else 100)
@@ -151,13 +158,13 @@ def run(args) -> BenchResult:
     det, pdj, ang = o["detection"], o["pdj"], o.get("angles", {})
 
     # timing on 1280x720 images, both models in this run
-    images = [s.load_color() for s in ds.samples[: (5 if args.quick else 15)]]
+    images = [s.load_color() for s in ds.samples[:n_time]]
     images = [img for img in images if img.shape[:2] == (720, 1280)] or [np.zeros((720, 1280, 3), np.uint8)]
     paper_cfg = load_detector_config("paper")
     paper_cfg = paper_cfg.model_copy(update={"model": paper_cfg.model.model_copy(update={"box_detections_per_img": 5})})
     paper = Detector.random(paper_cfg, device="cpu", seed=args.seed)
     t_light = _time(light, images, repeats=2)
-    t_paper = _time(paper, images[: (2 if args.quick else 4)])
+    t_paper = _time(paper, images[: min(len(images), 2 if args.quick else 4)])
     t_one = None if one is None else _time(one, images, repeats=2)
 
     tables = []
