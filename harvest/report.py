@@ -159,7 +159,7 @@ def diagnose(result) -> tuple:
             replanned = None
         if replanned is not None:
             tried = replanned[4]
-    return diagnose_outcome(outcome, result.message, tried), replanned
+    return diagnose_outcome(outcome, result.message, tried, getattr(result, "failure", None)), replanned
 
 
 UNIT_DECIMALS = (("_mm", 1), ("_deg", 1), ("_ms", 0), ("_m", 3), ("_s", 2), ("[mm]", 1), ("[s]", 2), ("[ms]", 0))

@@ -9,7 +9,16 @@ from __future__ import annotations
 
 
 class HarvestError(Exception):
-    """Base of every deliberate error in the toolkit."""
+    """Base of every deliberate error in the toolkit.
+
+    ``blocker`` (keyword): what blocks the task, where the code that raises the error knows it,
+    as a short code for code to branch on (``harvest.planning.verdicts.Blocker`` values:
+    ``"stem"``, ``"truss"``, ``"reach"``, ``"joint_limit"``, ...); None when the error names
+    nothing. The message is for people: its wording never decides anything."""
+
+    def __init__(self, *args, blocker: str | None = None):
+        super().__init__(*args)
+        self.blocker = blocker
 
 
 class InputError(HarvestError, ValueError):
@@ -37,7 +46,14 @@ class CalibrationError(HarvestError):
 
 
 class PlanningError(HarvestError):
-    """No safe plan: out of reach, joint limits, collision, singularity, ..."""
+    """No safe plan: out of reach, joint limits, collision, singularity, ...
+
+    ``cause`` (keyword): the kind of check that failed, a short code (``harvest.planning.verdicts.Check``
+    values: ``"collision"``, ``"limit"``, ``"timing"``, ``"no_cut_collision"``, ...), or None."""
+
+    def __init__(self, *args, blocker: str | None = None, cause: str | None = None):
+        super().__init__(*args, blocker=blocker)
+        self.cause = cause
 
 
 class ArmError(HarvestError):

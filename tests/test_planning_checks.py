@@ -74,11 +74,12 @@ def test_a_velocity_mismatch_at_a_seam_is_caught_as_the_arm_would_see_it(robot):
     v = np.full(6, 0.8)
     a = joint_move("a", q0, q0 + 0.3, lim, 0.002, v1=v)
     b = joint_move("b", a.q[-1], a.q[-1] + 0.6, lim, 0.002, v0=v)
-    assert seam_violation(a, b, lim, 0.002) == ""
+    assert seam_violation(a, b, lim, 0.002) is None
     assert fd_acceleration_violation(concatenate([a, b])[1], 0.002, lim) == ""
     slow = joint_move("b", a.q[-1], a.q[-1] + 0.6, lim, 0.002, v0=v * 0.9)
     reason = seam_violation(a, slow, lim, 0.002)
-    assert reason.startswith("the seam a -> b:") and "finite difference" in reason
+    assert reason.text.startswith("the seam a -> b:") and "finite difference" in reason.text
+    assert (reason.check, reason.blocker, reason.segments) == ("limit", "joint_limit", ("a", "b"))
     t, q, qd, qdd, _ = concatenate([a, slow])
     report = check_trajectory(t, q, qd, qdd, lim)
     assert not report.acceleration_ok and "finite difference" in report.first_violation

@@ -62,8 +62,9 @@ def test_cut_pose_poses_and_joints(robot):
         assert checker.is_free(q)
     assert cut.margins.clearance_mm >= 3.0
     # the chosen rotation has the lowest score among the feasible candidates
-    scores = [float(o.split()[2]) for _, o in cut.tried if o.startswith("ok")]
-    assert cut.score == pytest.approx(min(scores), abs=1e-3)
+    scores = [c.score for c in cut.tried if c.feasible]
+    assert cut.score == pytest.approx(min(scores), abs=1e-12)
+    assert all(c.blocker is None and c.check == "feasible" for c in cut.tried if c.feasible)
 
 
 def test_sharp_stem_angle_moves_the_cut_out(robot):
@@ -145,7 +146,7 @@ def test_wide_search_tilts_or_moves_out_where_nothing_nominal_fits(robot):
     if cut.tilt_deg > 0:
         assert cut.margins.angle_deg < 61.0 and cut.margins.lateral_mm <= 6.5
     # the search stayed within its budgets
-    evaluated = [o for _, o in tried if ", tilt" in o or "ok score" in o]
+    evaluated = [c for c in tried if c.tilt_deg or c.feasible]
     assert len(evaluated) <= s.wide_max_tool_checks + 200
 
 

@@ -5,45 +5,54 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from harvest.planning.diagnosis import Blocker, blocker_of, candidate_counts, diagnose_outcome, diagnose_planning
+from harvest.planning.diagnosis import (
+    Blocker,
+    CutCandidate,
+    PlanFailure,
+    candidate_counts,
+    diagnose_outcome,
+    diagnose_planning,
+)
 from harvest.planning.station import find_station, shifted_station, station_offsets
+from harvest.planning.verdicts import Check
 from harvest_core.transforms import Transform
 
 
-@pytest.mark.parametrize("outcome, blocker", [
-    ("collision (cutter_body-stem, 0.4 mm) at 15 mm", Blocker.STEM),
-    ("collision (cutter_jaw_left-stem_below, -3.0 mm) at 20 mm, tilt 15 deg", Blocker.STEM),
-    ("collision (the stem_below crosses the blade plane inside the cutter) at 15 mm", Blocker.STEM),
-    ("collision (cutter_body-truss, -21.2 mm) at 15 mm", Blocker.TRUSS),
-    ("collision (cutter_jaws-truss) x 12 candidates of the wide search", Blocker.TRUSS),
-    ("collision (forearm-floor, 1.0 mm) at 15 mm", Blocker.REACH),
-    ("collision (wrist_3-shoulder, 2.0 mm) at 15 mm", Blocker.JOINT_LIMIT),
-    ("OutOfReachError at 15 mm", Blocker.REACH),
-    ("SingularityError: the stroke changes a joint by 0.9 rad at 15 mm", Blocker.REACH),
-    ("JointLimitError at 25 mm", Blocker.JOINT_LIMIT),
-    ("pre-cut/retreat: collision (cutter_body-truss, 1.2 mm) at 40 mm", Blocker.TRUSS),
-    ("the cut cycle collides: approach sample 322 (t=0.644 s into it): cutter_jaw_left-stem closer than 3.0 mm",
-     Blocker.STEM),
-    ("the cut cycle breaks a limit: drop breaks a joint limit; nothing was sent", Blocker.JOINT_LIMIT),
-    ("ok score 1.234 at 15 mm", None),
-])
-def test_one_outcome(outcome, blocker):
-    assert blocker_of(outcome) == blocker
+def _c(text, check, error="CollisionError", obstacle="", count=1, deg=0.0):
+    return CutCandidate(deg, text, check, error, obstacle=obstacle, count=count)
+
+
+TRIED = [_c("collision (cutter_body-truss, -2 mm) at 15 mm", Check.CUTTER_COLLISION, obstacle="truss"),
+         _c("OutOfReachError at 15 mm", Check.NO_IK, "OutOfReachError", deg=30.0),
+         _c("collision (cutter_jaws-stem) x 40 candidates of the wide search", Check.SCREENED, obstacle="stem", count=40),
+         _c("collision (cutter_body-truss) x 7 candidates of the wide search", Check.SCREENED, obstacle="truss", count=7),
+         _c("ok score 1.234 at 15 mm", Check.FEASIBLE, "")]
 
 
 def test_counts_and_the_main_blocker():
-    tried = [(0.0, "collision (cutter_body-truss, -2 mm) at 15 mm"), (30.0, "OutOfReachError at 15 mm"),
-             (0.0, "collision (cutter_jaws-stem) x 40 candidates of the wide search"),
-             (0.0, "collision (cutter_body-truss) x 7 candidates of the wide search")]
-    assert candidate_counts(tried) == {Blocker.TRUSS: 8, Blocker.REACH: 1, Blocker.STEM: 40}
-    d = diagnose_planning(tried, "no collision-free approach to the node at [0, -0.6, 0.3] m (4 candidates: ...)")
+    assert candidate_counts(TRIED) == {Blocker.TRUSS: 8, Blocker.REACH: 1, Blocker.STEM: 40}
+    # an error that sums up the candidates: their counts decide
+    summary = PlanFailure(Blocker.TRUSS, Check.NO_CUT_COLLISION, "CollisionError")
+    d = diagnose_planning(TRIED, "no collision-free approach to the node at [0, -0.6, 0.3] m (4 candidates: ...)", summary)
     assert d.blocker == Blocker.STEM and "stem 40" in d.detail
+    assert d.detail.startswith("no collision-free approach to the node at [0, -0.6, 0.3] m; candidates blocked by")
     # a failure that names its cause decides (a trajectory that collided with the truss)
-    d = diagnose_planning(tried, "the cut cycle collides: drop sample 12 (t=0.1 s into it): forearm-truss closer")
-    assert d.blocker == Blocker.TRUSS
+    hit = PlanFailure(Blocker.TRUSS, Check.COLLISION, "CollisionError")
+    assert diagnose_planning(TRIED, "the cut cycle collides: drop sample 12 ...", hit).blocker == Blocker.TRUSS
     # out of reach only when nothing else blocked
-    assert diagnose_planning([(0.0, "OutOfReachError at 15 mm")], "node at [2, 0, 0] m is out of reach for every "
-                             "approach").blocker == Blocker.REACH
+    reach = PlanFailure(Blocker.REACH, Check.NO_CUT_REACH, "OutOfReachError")
+    assert diagnose_planning([TRIED[1]], "node at [2, 0, 0] m is out of reach for every approach",
+                             reach).blocker == Blocker.REACH
+
+
+def test_the_message_text_decides_nothing():
+    """The same sentence with other typed facts gives their blocker; a sentence without them
+    names nothing (the candidates decide, else reach) however it is worded."""
+    text = "the cut cycle collides: drop sample 12 (t=0.1 s into it): forearm-truss closer than 3.0 mm"
+    assert diagnose_planning([], text, PlanFailure(Blocker.STEM, Check.COLLISION)).blocker == Blocker.STEM
+    assert diagnose_planning([], text).blocker == Blocker.REACH
+    assert diagnose_planning(TRIED, text).blocker == Blocker.STEM  # (the counts)
+    assert diagnose_planning([], "", PlanFailure(Blocker.JOINT_LIMIT, Check.LIMIT)).blocker == Blocker.JOINT_LIMIT
 
 
 def test_cycle_outcomes():
@@ -51,8 +60,9 @@ def test_cycle_outcomes():
     assert diagnose_outcome("low_quality", "perception not trusted").blocker == Blocker.PERCEPTION
     assert diagnose_outcome("no_node", "no node seen").blocker == Blocker.PERCEPTION
     assert diagnose_outcome("no_scan_pose", "node 3: no preferred viewpoint").blocker == Blocker.REACH
+    stem = PlanFailure(Blocker.STEM, None, "CollisionError")
     assert diagnose_outcome("collision", "no collision-free approach ... e.g. +0 deg: collision (cutter_body-stem, "
-                            "1 mm)").blocker == Blocker.STEM
+                            "1 mm)", failure=stem).blocker == Blocker.STEM
     assert diagnose_outcome("protective_stop", "the arm stopped").blocker == Blocker.OTHER
 
 

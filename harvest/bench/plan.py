@@ -229,8 +229,7 @@ def _sim_rows(args):
                 c0 = time.thread_time()
                 try:
                     plan = cell.planner.plan(node, t.q_scan, cell.q_drop)
-                    wide = plan.cut_pose.tilt_deg > 0 or any(", tilt" in o or "wide search" in o
-                                                             for _, o in plan.cut_pose.tried)
+                    wide = plan.cut_pose.tilt_deg > 0 or any(c.tilt_deg or c.wide for c in plan.cut_pose.tried)
                     times["wide" if wide else "nominal"].append((time.thread_time() - c0) * 1e3)
                 except PlanningError:
                     times["failed"].append((time.thread_time() - c0) * 1e3)

@@ -124,6 +124,7 @@ class FramePlanner:
         from harvest.cycle.outcomes import view_failure_outcome
         from harvest.planning.cut_geometry import NodeKeypoints
         from harvest.planning.errors import CollisionError, JointLimitError, OutOfReachError
+        from harvest.planning.verdicts import failure_of
         from harvest_core.errors import HarvestError, PlanningError
 
         i, sample = item
@@ -139,6 +140,7 @@ class FramePlanner:
         timings = {"capture_ms": 0.0, "detect_ms": 0.0, "pose3d_ms": 0.0, "plan_ms": 0.0, "scan_motion_s": 0.0,
                    "motion_s": 0.0}
         plan, outcome, message, views, frame = None, Outcome.PLANNED, "", [], None
+        failure = None  # the planning error's typed facts (PlanFailure)
         if q is None and calibration.mounting == "eye_in_hand":
             outcome, message = Outcome.BAD_INPUT, ("no joints recorded with this frame (eye-in-hand needs the flange "
                                                    "pose at capture): pass --joints-deg")
@@ -171,16 +173,18 @@ class FramePlanner:
                                     f"clearance {plan.report.min_clearance_m * 1e3:.1f} mm")
                         timings["motion_s"] = plan.duration_s
                     except (OutOfReachError, JointLimitError) as exc:
-                        outcome, message = Outcome.OUT_OF_REACH, message + str(exc)
+                        outcome, message, failure = Outcome.OUT_OF_REACH, message + str(exc), failure_of(exc)
                     except CollisionError as exc:
-                        outcome, message = Outcome.COLLISION, message + str(exc)
+                        outcome, message, failure = Outcome.COLLISION, message + str(exc), failure_of(exc)
                     except PlanningError as exc:
-                        outcome, message = Outcome.PLANNING_FAILED, message + str(exc)
+                        outcome, message, failure = Outcome.PLANNING_FAILED, message + str(exc), failure_of(exc)
                     timings["plan_ms"] = (time.perf_counter() - t) * 1e3
         except HarvestError as exc:
             outcome, message = Outcome.PLANNING_FAILED if not views else Outcome.NO_NODE, str(exc)
+            failure = failure_of(exc) if not views else None
         timings["perception_ms"] = timings["capture_ms"] + timings["detect_ms"]
         record = {"kind": "dry_run", "index": i, "frame": sample.file_name, "outcome": outcome.value, "error": message,
+                  "failure": failure.to_dict() if failure is not None else None,
                   "views": [v.summary() for v in views], "timings": timings,
                   "plan": plan.to_dict() if plan is not None else None}
         if "input" in sample.extra:
@@ -188,7 +192,7 @@ class FramePlanner:
         if not self.keep_frames:
             for v in views:
                 v.frame = None
-        return CycleResult(i, target, outcome, message, views, plan, timings, [], record)
+        return CycleResult(i, target, outcome, message, views, plan, timings, [], record, failure)
 
 
 def dry_run(dataset, calibration, config, base, keypoints, joints_deg=None, limit=None, progress=True,

@@ -115,7 +115,7 @@ class HarvestCycle:
         timings = {"capture_ms": 0.0, "detect_ms": 0.0, "pose3d_ms": 0.0, "plan_ms": 0.0, "motion_s": 0.0,
                    "scan_motion_s": 0.0, "cycle_motion_s": 0.0, "retreat_motion_s": 0.0}
         views: list[View] = []
-        ctx = {"state": State.START, "plan": None, "in_plant": False}
+        ctx = {"state": State.START, "plan": None, "in_plant": False, "plan_failure": None}
 
         def enter(state: State, text: str = "") -> None:
             ctx["state"] = state
@@ -149,21 +149,27 @@ class HarvestCycle:
             self.motion.stop_arm()
             outcome, message = Outcome.CAMERA_ERROR, f"camera error: {exc}"
         except HarvestError as exc:
+            from harvest.planning.verdicts import failure_of
+
             outcome, message = Outcome.PLANNING_FAILED, f"{type(exc).__name__}: {exc}"
+            ctx["plan_failure"] = failure_of(exc)
         except Exception as exc:  # noqa: BLE001 - a bug must still stop the arm and be logged
             enter(State.STOPPED, repr(exc))
             self.motion.stop_arm()
             outcome = Outcome.ARM_ERROR
             message = f"internal error ({type(exc).__name__}: {exc}); the arm was stopped\n{traceback.format_exc()}"
-            self._finish(index, target, outcome, message, views, ctx["plan"], timings, transitions, t0)
+            self._finish(index, target, outcome, message, views, ctx["plan"], timings, transitions, t0,
+                         ctx["plan_failure"])
             raise
         if outcome not in (Outcome.HARVESTED, Outcome.PLANNED) and not outcome.ends_run:
             enter(State.DONE, message)
         elif outcome in (Outcome.HARVESTED, Outcome.PLANNED):
             enter(State.DONE, outcome.value)
-        return self._finish(index, target, outcome, message, views, ctx["plan"], timings, transitions, t0)
+        return self._finish(index, target, outcome, message, views, ctx["plan"], timings, transitions, t0,
+                            ctx["plan_failure"])
 
-    def _finish(self, index, target, outcome, message, views, plan, timings, transitions, t0) -> CycleResult:
+    def _finish(self, index, target, outcome, message, views, plan, timings, transitions, t0,
+                failure=None) -> CycleResult:
         cell = self.cell
         timings["wall_s"] = time.perf_counter() - t0
         timings["motion_s"] = timings["scan_motion_s"] + timings["cycle_motion_s"]
@@ -173,6 +179,7 @@ class HarvestCycle:
             "q_scan_deg": np.degrees(target.q_scan) if target.q_scan is not None else None,
             "X_W_B": target.X_W_B}, "keypoints": cell.keypoints.name,
             "views": [v.summary() for v in views], "outcome": outcome.value, "error": message,
+            "failure": failure.to_dict() if failure is not None else None,
             "timings": timings, "transitions": transitions,
             "planning": {"robot": cell.config.planning.robot, "cutter": cell.config.planning.cutter,
                          "speed_fraction": cell.config.planning.speed_fraction,
@@ -184,7 +191,7 @@ class HarvestCycle:
         if not self.keep_frames:
             for v in views:
                 v.frame = None
-        res = CycleResult(index, target, outcome, message, views, plan, timings, transitions, record)
+        res = CycleResult(index, target, outcome, message, views, plan, timings, transitions, record, failure)
         self.results.append(res)
         self._log(record)
         self.on_event(index, -1, target.name, outcome.value, message)
@@ -234,12 +241,14 @@ class HarvestCycle:
         while attempt.outcome is not None:
             failure = retries.failure(attempt.reason)
             if not retries.allowed(attempt.outcome, pcfg):
+                ctx["plan_failure"] = attempt.failure
                 return attempt.outcome, failure
             if retries.unplanned(search.trusted) is None and pcfg.second_view:
                 self._search_views(search, target, views, enter, timings,
                                    lambda: retries.unplanned(search.trusted) is None)
             best = retries.unplanned(search.trusted)
             if best is None:
+                ctx["plan_failure"] = attempt.failure
                 return attempt.outcome, failure
             enter(State.PLAN, f"again on the {best.viewpoint} view's estimate: {attempt.reason}")
             retries.planned.append(best)

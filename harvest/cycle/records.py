@@ -66,6 +66,9 @@ class CycleResult:
     timings: dict
     transitions: list
     record: dict
+    failure: Any = None
+    """for the planning outcomes, what the planning error says for code (a
+    :class:`~harvest.planning.verdicts.PlanFailure`: its blocker and check); else None"""
 
     @property
     def best_view(self) -> View | None:

@@ -7,7 +7,8 @@ Decides:
   looked from before (the scan pose first); the first start from which a cut cycle works is
   used (:func:`first_plan`), and the arm goes back there before the approach: the cut is the
   same, only the way into it differs;
-* the outcome of a failed plan, by the planning error's type (:func:`plan_outcome`);
+* the outcome of a failed plan, by the planning error's type (:func:`plan_outcome`), and what
+  the error says for code (its blocker and check: a :class:`~harvest.planning.verdicts.PlanFailure`);
 * whether another view's estimate is planned on (:class:`Retries`): the collision model of
   the stem and truss is the estimate, so after a COLLISION or PLANNING_FAILED (never with
   ``perception.confirm_view``) the other trusted views' estimates are tried, one by one.
@@ -33,6 +34,8 @@ class PlanAttempt:
 
     outcome: Outcome | None
     reason: str = ""
+    failure: Any = None
+    """the planning error's :class:`~harvest.planning.verdicts.PlanFailure` (None with a plan)"""
     plan: Any = None
     q_start: np.ndarray | None = None
     from_view: str = ""
@@ -76,12 +79,13 @@ def plan_outcome(exc: PlanningError) -> Outcome:
 def plan_on(planner, view, starts: list, q_drop) -> PlanAttempt:
     """Plan the cut cycle on ``view``'s estimate from the first workable start."""
     from harvest.planning.cut_geometry import NodeKeypoints
+    from harvest.planning.verdicts import failure_of
 
     try:
         node = NodeKeypoints.from_points(*(view.points_B[k] for k in ("N", "P", "U", "D")))
         plan, q_start, from_view = first_plan(planner, node, starts, q_drop)
     except PlanningError as exc:
-        return PlanAttempt(plan_outcome(exc), str(exc))
+        return PlanAttempt(plan_outcome(exc), str(exc), failure_of(exc))
     return PlanAttempt(None, plan=plan, q_start=q_start, from_view=from_view)
 
 

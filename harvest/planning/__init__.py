@@ -14,5 +14,8 @@
   its result, :class:`~harvest.planning.cycle_plan.CyclePlan`, in :mod:`~harvest.planning.cycle_plan`.
 * :mod:`harvest.planning.workspace` — the scan and drop configurations, synthetic nodes in reach.
 * :mod:`harvest.planning.errors` — why a plan could not be made (PlanningError subclasses).
+* :mod:`harvest.planning.verdicts` — what the checks found, as values (blockers, kinds of check,
+  the cut candidates' records, a cycle's failed check); :mod:`harvest.planning.diagnosis` reads
+  them to say what blocks a node.
 * :mod:`harvest.planning.plotting` — joint plots and a 3D picture of the arm at the cut.
 """

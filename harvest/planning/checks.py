@@ -16,7 +16,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from harvest.planning.errors import CollisionError, LimitViolationError
+from harvest.planning.verdicts import Blocker, Check, CheckFailure, pair_blocker, swept_blocker
 from harvest.robot import JointLimits
+from harvest.robot.collision import pair_parts
 
 # relative slack for floating-point round-off on limits that Ruckig meets exactly
 REL_TOL = 1e-6
@@ -123,6 +125,9 @@ class SegmentCheck:
     message: str
     where: float = -1.0
     """where the first collision is, as a fraction of the segment's samples (-1: none)"""
+    blocker: Blocker | None = None
+    """what the failure names (the obstacle of the colliding pair; for the swept volume, the stem
+    or truss only), None when it passes"""
 
 
 def segment_collisions(seg, checker, from_end: bool = False, swept_cache: dict | None = None) -> SegmentCheck:
@@ -141,7 +146,8 @@ def segment_collisions(seg, checker, from_end: bool = False, swept_cache: dict |
         k = len(seg.q) - 1 - path.first_collision if from_end and seg.kind != "hold" else path.first_collision
         return SegmentCheck(False, checks, path.min_distance_m, pair,
                             f"{seg.name} sample {k} (t={seg.t[k]:.3f} s into it): {pair} closer than "
-                            f"{checker.min_clearance * 1e3:.1f} mm", k / max(len(seg.t) - 1, 1))
+                            f"{checker.min_clearance * 1e3:.1f} mm", k / max(len(seg.t) - 1, 1),
+                            pair_blocker(pair))
     if seg.line is not None:
         key = tuple(sorted((seg.line.X_start.tobytes(), seg.line.X_end.tobytes())))
         if swept_cache is not None and key in swept_cache:
@@ -155,9 +161,11 @@ def segment_collisions(seg, checker, from_end: bool = False, swept_cache: dict |
         if swept < clearance:
             clearance, pair = swept, swept_pair
         if swept < checker.min_clearance:
+            obstacle = pair_parts(swept_pair)[1]
             return SegmentCheck(False, checks, swept, swept_pair,
                                 f"{seg.name}: the cutter's swept volume comes within {swept * 1e3:.1f} mm of "
-                                f"{swept_pair.split('-')[-1]} (need {checker.min_clearance * 1e3:.1f} mm)")
+                                f"{obstacle} (need {checker.min_clearance * 1e3:.1f} mm)",
+                                blocker=swept_blocker(obstacle) if obstacle else None)
     return SegmentCheck(True, checks, clearance, pair, "")
 
 
@@ -176,12 +184,14 @@ def fd_acceleration_violation(q: np.ndarray, dt: float, limits: JointLimits) -> 
             f"{limits.acceleration[j]:.2f} rad/s^2")
 
 
-def seam_violation(a, b, limits: JointLimits, dt: float) -> str:
+def seam_violation(a, b, limits: JointLimits, dt: float) -> CheckFailure | None:
     """:func:`fd_acceleration_violation` across the seam where segment ``b`` follows ``a``
-    (the shared sample once), '' when within the limits."""
+    (the shared sample once): a limit failure of both segments, None when within the limits."""
     q = np.vstack([a.q[-3:], b.q[1:3]])
     reason = fd_acceleration_violation(q, dt, limits)
-    return f"the seam {a.name} -> {b.name}: {reason}" if reason else ""
+    if not reason:
+        return None
+    return CheckFailure(Check.LIMIT, f"the seam {a.name} -> {b.name}: {reason}", Blocker.JOINT_LIMIT, (a.name, b.name))
 
 
 def segment_limits_ok(seg, limits: JointLimits) -> bool:
@@ -197,5 +207,8 @@ def require_ok(report: CheckReport, what: str = "trajectory") -> CheckReport:
     if report.ok:
         return report
     if not report.collision_ok and report.position_ok and report.velocity_ok and report.acceleration_ok:
-        raise CollisionError(f"{what} collides: {report.first_violation}; nothing was sent")
-    raise LimitViolationError(f"{what} breaks a limit: {report.first_violation}; nothing was sent")
+        # (the closest pair is the colliding one: every sample before it kept the clearance)
+        raise CollisionError(f"{what} collides: {report.first_violation}; nothing was sent",
+                             blocker=pair_blocker(report.closest_pair), cause=Check.COLLISION)
+    raise LimitViolationError(f"{what} breaks a limit: {report.first_violation}; nothing was sent",
+                              blocker=Blocker.JOINT_LIMIT, cause=Check.LIMIT)

@@ -52,6 +52,8 @@ from harvest.planning.cut_geometry import (
 )
 from harvest.planning.cut_tolerance import CutMargins, cut_margins
 from harvest.planning.errors import IKConvergenceError, JointLimitError, OutOfReachError, SingularityError
+from harvest.planning.verdicts import Check, CutCandidate
+from harvest.robot.collision import pair_parts
 from harvest_core.transforms import Transform
 
 CLEARANCE_REF_M = 0.05
@@ -81,7 +83,8 @@ class CutPose:
     margins: CutMargins
     cut_distance_m: float
     tried: list = field(default_factory=list)
-    """(rotation_deg, outcome) for every candidate tried"""
+    """a :class:`~harvest.planning.verdicts.CutCandidate` for every candidate tried (its check, the
+    facts its blocker follows from, and the sentence)"""
     tilt_deg: float = 0.0
     """angle between the blade normal and the peduncle N->P [deg] (0: the nominal search)"""
 
@@ -152,27 +155,31 @@ class _Search:
             self.tool_checks += 1
             tool_c, pair = checker.tool_clearance(X_cut, stop_below=need)
             if tool_c < need:
-                tried.append((deg, f"collision ({pair}, {tool_c * 1e3:.1f} mm) {at}"))
+                tried.append(CutCandidate(deg, f"collision ({pair}, {tool_c * 1e3:.1f} mm) {at}", Check.CUTTER_COLLISION,
+                                          "CollisionError", obstacle=pair_parts(pair)[1], tilt_deg=tilt_deg))
                 return False
         self.ik_solves += 1
         try:
             sol = solver.solve(X_cut, self.q_start)
         except (OutOfReachError, JointLimitError, SingularityError, IKConvergenceError) as exc:
-            tried.append((deg, f"{type(exc).__name__} {at}"))
+            tried.append(CutCandidate(deg, f"{type(exc).__name__} {at}", Check.NO_IK, type(exc).__name__,
+                                      tilt_deg=tilt_deg))
             return False
         clearance = np.inf
         if checker is not None:
             clearance, pair = checker.min_distance(sol.q)
             if clearance < checker.min_clearance:
-                tried.append((deg, f"collision ({pair}, {clearance * 1e3:.1f} mm) {at}"))
+                tried.append(CutCandidate(deg, f"collision ({pair}, {clearance * 1e3:.1f} mm) {at}", Check.ARM_COLLISION,
+                                          "CollisionError", obstacle=pair_parts(pair)[1], tilt_deg=tilt_deg))
                 return False
         dq = float(np.abs(sol.q - self.q_start) @ solver.weights)
         score = dq + W_CLEARANCE * (1 - min(clearance, CLEARANCE_REF_M) / CLEARANCE_REF_M) + prior
-        tried.append((deg, f"ok score {score:.3f} {at}"))
+        tried.append(CutCandidate(deg, f"ok score {score:.3f} {at}", Check.FEASIBLE, tilt_deg=tilt_deg,
+                                  score=float(score)))
         feasible.append((score, deg, tilt_deg, X_cut, sol.q, clearance, cut_d))
         return True
 
-    def _stroke_poses(self, X_cut, q_cut, same: bool, at: str, deg: float):
+    def _stroke_poses(self, X_cut, q_cut, same: bool, at: str, deg: float, tilt_deg: float):
         """(X_pre, X_ret, q_pre, q_ret) for the cut: backed off along -z by the first of the
         short approach distances whose pre-cut pose leaves the cutter ``short_approach_clearance_m``
         from the obstacles (room for the estimate's error where the stroke starts), else by
@@ -181,7 +188,7 @@ class _Search:
         s, checker, solver, tried = self.settings, self.checker, self.solver, self.tried
         options = [(d, d) for d in s.short_approach_m if same and d < s.approach_distance_m]
         options.append((s.approach_distance_m, s.retreat_distance_m))
-        reason = ""
+        failed = None  # the last option's failure
         for k, (d_pre, d_ret) in enumerate(options):
             short = k < len(options) - 1
             X_pre = _backed_off_matrix(X_cut, d_pre)
@@ -198,18 +205,22 @@ class _Search:
                 q_pre = solver.solve(X_pre, q_cut).q
                 q_ret = q_pre.copy() if same_pose else solver.solve(X_ret, q_cut).q
             except (OutOfReachError, JointLimitError, SingularityError, IKConvergenceError) as exc:
-                reason = f"pre-cut/retreat: {type(exc).__name__} {at}"
+                failed = CutCandidate(deg, f"pre-cut/retreat: {type(exc).__name__} {at}", Check.STROKE_IK,
+                                      type(exc).__name__, tilt_deg=tilt_deg)
                 continue
             jump = max(float(np.max(np.abs(q_pre - q_cut))), float(np.max(np.abs(q_ret - q_cut))))
             if jump > s.max_stroke_joint_change_rad:
-                reason = f"SingularityError: the stroke changes a joint by {jump:.2f} rad {at}"
+                failed = CutCandidate(deg, f"SingularityError: the stroke changes a joint by {jump:.2f} rad {at}",
+                                      Check.STROKE_JUMP, "SingularityError", tilt_deg=tilt_deg)
                 continue
             if checker is not None and not (checker.is_free(q_pre) and (same_pose or checker.is_free(q_ret))):
                 d_c, pair = checker.min_distance(q_pre)
-                reason = f"pre-cut/retreat: collision ({pair}, {d_c * 1e3:.1f} mm) {at}"
+                failed = CutCandidate(deg, f"pre-cut/retreat: collision ({pair}, {d_c * 1e3:.1f} mm) {at}",
+                                      Check.STROKE_COLLISION, "CollisionError", obstacle=pair_parts(pair)[1],
+                                      tilt_deg=tilt_deg)
                 continue
             return X_pre, X_ret, q_pre, q_ret
-        tried.append((deg, reason or f"pre-cut/retreat: no stroke {at}"))
+        tried.append(failed or CutCandidate(deg, f"pre-cut/retreat: no stroke {at}", Check.NO_STROKE, tilt_deg=tilt_deg))
         return None
 
     def finish(self, feasible: list):
@@ -220,7 +231,7 @@ class _Search:
         same = s.retreat_distance_m == s.approach_distance_m
         for score, deg, tilt_deg, X_cut, q_cut, clearance, cut_d in feasible:
             at = f"at {cut_d * 1e3:.0f} mm" + (f", tilt {tilt_deg:.0f} deg" if tilt_deg else "")
-            got = self._stroke_poses(X_cut, q_cut, same, at, deg)
+            got = self._stroke_poses(X_cut, q_cut, same, at, deg, tilt_deg)
             if got is None:
                 continue
             X_pre, X_ret, q_pre, q_ret = got
@@ -282,8 +293,9 @@ def _wide_cuts(ctx: _Search, stems, reach: float, nominal_distances: set):
     hn = np.linalg.norm(h, axis=1)
     free &= hn > 1e-6
     if not free.any():
-        ctx.tried.append((0.0, "collision (a stem crosses the blade plane inside the cutter at every distance "
-                               "and tilt of the wide search)"))
+        ctx.tried.append(CutCandidate(0.0, "collision (a stem crosses the blade plane inside the cutter at every "
+                                           "distance and tilt of the wide search)", Check.BLADE_PLANE, "CollisionError",
+                                      wide=True))
         return
     P, X, T, Dd, Z0 = P[free], X[free], T[free], Dd[free], h[free] / hn[free, None]
     plane_prior = W_TILT * T / max(s.max_tilt_deg, 1e-9) + W_DISTANCE * (Dd - d0) / 0.03
@@ -326,5 +338,6 @@ def _wide_cuts(ctx: _Search, stems, reach: float, nominal_distances: set):
         if done:
             break
     for pair, n in sorted(screened.items(), key=lambda kv: -kv[1]):
-        ctx.tried.append((0.0, f"collision ({pair}) x {n} candidates of the wide search"))
+        ctx.tried.append(CutCandidate(0.0, f"collision ({pair}) x {n} candidates of the wide search", Check.SCREENED,
+                                      "CollisionError", obstacle=pair_parts(pair)[1], count=n, wide=True))
     yield from ctx.finish(feasible)

@@ -51,6 +51,7 @@ from harvest.planning.errors import (
     SingularityError,
 )
 from harvest.planning.ik import IKSolver
+from harvest.planning.verdicts import Blocker, Check, CutCandidate, obstacle_blocker
 from harvest_core.errors import InputError
 from harvest_core.transforms import Transform
 
@@ -68,7 +69,7 @@ def generate_cut_pose(node: NodeKeypoints, q_start, solver: IKSolver, checker=No
     :class:`harvest.robot.collision.CollisionChecker` (obstacles and self-collision).
     Raises a :class:`PlanningError` subclass naming the reason when no candidate works.
     """
-    tried: list[tuple[float, str]] = []
+    tried: list[CutCandidate] = []
     for cut in iter_cut_poses(node, q_start, solver, checker, settings, tried):
         return cut
     raise _failure(node, tried)
@@ -81,7 +82,7 @@ def iter_cut_poses(node: NodeKeypoints, q_start, solver: IKSolver, checker=None,
 
     Lazy: the planner takes the next one when a trajectory through the first fails a check,
     so the wide search only runs when every nominal cut failed (or there was none).
-    ``tried`` collects (rotation_deg, outcome) for every candidate looked at.
+    ``tried`` collects a :class:`~harvest.planning.verdicts.CutCandidate` for every candidate looked at.
     """
     settings = settings or CutSettings()
     robot = solver.robot
@@ -103,7 +104,8 @@ def iter_cut_poses(node: NodeKeypoints, q_start, solver: IKSolver, checker=None,
         point = node.N + cut_d * x
         hit = _stem_crossing(stems, x, point, reach)
         if hit:
-            tried.append((0.0, f"collision (the {hit} crosses the blade plane inside the cutter) at {cut_d * 1e3:.0f} mm"))
+            tried.append(CutCandidate(0.0, f"collision (the {hit} crosses the blade plane inside the cutter) at "
+                                           f"{cut_d * 1e3:.0f} mm", Check.BLADE_PLANE, "CollisionError", obstacle=hit))
             continue
         yield from _cuts_at_distance(ctx, point, cut_d, z0)
     if settings.wide:  # (lazily: only when the consumer wants more cuts than the nominal ones)
@@ -130,34 +132,57 @@ def with_stroke(cut: CutPose, distance_m: float, solver: IKSolver, checker=None,
     return replace(cut, pre_cut=pose, retreat=pose, q_pre_cut=q_pre, q_retreat=q_pre.copy())
 
 
-def _category(outcome: str) -> str:
-    for name in ("OutOfReachError", "JointLimitError", "SingularityError", "IKConvergenceError", "CollisionError"):
-        if name in outcome:
-            return name
-    return "CollisionError" if "collision" in outcome else "other"
+def _no_cut_blocker(head: Check, examples: list[CutCandidate]) -> Blocker | None:
+    """What the no-cut error names, from the facts of the (first two) candidates it quotes and
+    its head, the first that decides: a stem across the blade plane (the truss where a candidate
+    quoted before it hit the truss), an IK failure (reach before joint limits), the joint-limits
+    head, the first collision's obstacle, a collision that names none (nothing), the reach and
+    singularity heads; else nothing. (Where it names nothing, and for the collision and
+    out-of-reach heads, the diagnosis counts the candidates instead.)"""
+    for i, c in enumerate(examples):
+        if c.check is Check.BLADE_PLANE:
+            return Blocker.TRUSS if any(e.blocker is Blocker.TRUSS for e in examples[:i]) else Blocker.STEM
+    errors = {c.error for c in examples if c.check in (Check.NO_IK, Check.STROKE_IK, Check.STROKE_JUMP)}
+    if errors & {"OutOfReachError", "SingularityError", "IKConvergenceError"}:
+        return Blocker.REACH
+    if "JointLimitError" in errors or head is Check.NO_CUT_JOINT_LIMIT:
+        return Blocker.JOINT_LIMIT
+    for c in examples:
+        if c.obstacle:
+            return obstacle_blocker(c.obstacle)
+    if head is Check.NO_CUT_COLLISION or any(c.error == "CollisionError" for c in examples):
+        return None
+    if head in (Check.NO_CUT_REACH, Check.NO_CUT_SINGULARITY):
+        return Blocker.REACH
+    return None
 
 
-def _failure(node, tried) -> Exception:
+def _failure(node, tried: list[CutCandidate]) -> Exception:
     """One error for a node where no candidate worked: the class of the most common reason
     (out of reach only when every candidate was), the counts and a few examples."""
     cats: dict[str, int] = {}
-    for _, o in tried:
-        if not o.startswith("ok"):
-            cats[_category(o)] = cats.get(_category(o), 0) + 1
+    for c in tried:
+        if not c.feasible:
+            cats[c.error or "other"] = cats.get(c.error or "other", 0) + 1
     counts = ", ".join(f"{n} x {k.replace('Error', '')}" for k, n in sorted(cats.items(), key=lambda kv: -kv[1]))
-    examples = "; ".join(f"{d:+.0f} deg: {o}" for d, o in tried[:2])
+    examples = "; ".join(f"{c.rotation_deg:+.0f} deg: {c.text}" for c in tried[:2])
     summary = f"{len(tried)} candidates: {counts}; e.g. {examples}"
     at = np.round(node.N, 3).tolist()
+
+    def named(head: Check) -> dict:
+        return {"blocker": _no_cut_blocker(head, tried[:2]), "cause": head}
+
     if not cats or set(cats) == {"OutOfReachError"}:
         return OutOfReachError(f"node at {at} m is out of reach for every approach ({summary}): move the robot "
-                               "closer or the plant")
+                               "closer or the plant", **named(Check.NO_CUT_REACH))
     main = max((k for k in cats if k != "OutOfReachError"), key=lambda k: cats[k])
     if main == "CollisionError":
         return CollisionError(f"no collision-free approach to the node at {at} m ({summary}): clear the scene, "
-                              "allow a longer cut distance or use a slimmer cutter")
+                              "allow a longer cut distance or use a slimmer cutter", **named(Check.NO_CUT_COLLISION))
     if main == "JointLimitError":
-        return JointLimitError(f"no approach to the node at {at} m within the joint limits ({summary})")
+        return JointLimitError(f"no approach to the node at {at} m within the joint limits ({summary})",
+                               **named(Check.NO_CUT_JOINT_LIMIT))
     if main == "SingularityError":
         return SingularityError(f"every approach to the node at {at} m passes near a singularity ({summary}): "
-                                "move the robot base or the start configuration")
-    return OutOfReachError(f"no approach to the node at {at} m works ({summary})")
+                                "move the robot base or the start configuration", **named(Check.NO_CUT_SINGULARITY))
+    return OutOfReachError(f"no approach to the node at {at} m works ({summary})", **named(Check.NO_CUT))

@@ -36,12 +36,15 @@ class CyclePlan:
                 "drop": self.q[-1]}
 
     def to_dict(self) -> dict:
+        """The plan for the cycle log (JSON). ``cut_pose.tried``: [rotation_deg, sentence, blocker]
+        per candidate (the blocker's value or null; logs written before it was there hold
+        [rotation_deg, sentence] pairs, which name no blocker)."""
         c = self.cut_pose
         return {
             "node": self.node.to_dict(),
             "cut_pose": {"cut": c.cut.to_dict(), "pre_cut": c.pre_cut.to_dict(), "retreat": c.retreat.to_dict(),
                          "rotation_deg": c.rotation_deg, "score": c.score, "cut_distance_m": c.cut_distance_m,
-                         "tried": [[float(d), o] for d, o in c.tried]},
+                         "tried": [t.to_list() for t in c.tried]},
             "margins": c.margins.to_dict(),
             "waypoints_rad": {k: [float(x) for x in v] for k, v in self.waypoints().items()},
             "segments": [{"name": s.name, "kind": s.kind, "duration_s": s.duration} for s in self.segments],

@@ -1,8 +1,11 @@
 """Why a node was not harvested: what blocks it, as a value (:class:`Blocker`) and a sentence.
 
-The planner records every cut candidate it looked at with its outcome (``CutPose.tried``, the
-failure messages of :class:`~harvest.planning.plan.Planner`); :func:`blocker_of` reads one
-outcome, :func:`diagnose_planning` sums them over a node's candidates. The categories:
+The planner records every cut candidate it looked at (``CutPose.tried``: a
+:class:`~harvest.planning.verdicts.CutCandidate` each, with the facts its blocker follows from)
+and raises errors that carry the blocker of their cause (``exc.blocker``, ``exc.cause``; a
+cycle keeps them as a :class:`~harvest.planning.verdicts.PlanFailure`). :func:`candidate_counts`
+sums the candidates, :func:`diagnose_planning` names the main blocker of a node; the messages
+only make the sentence. The categories:
 
 * ``stem``: the stem (above or below N) is in the cutter's way, or crosses the blade plane;
 * ``truss``: the truss (the fruit hanging from P) is in the way;
@@ -19,67 +22,12 @@ outcome, :func:`diagnose_planning` sums them over a node's candidates. The categ
 
 from __future__ import annotations
 
-import enum
-import re
 from dataclasses import dataclass, field
 
+from harvest.planning.verdicts import Blocker, CutCandidate, PlanFailure, failure_of, obstacle_blocker
 
-class Blocker(enum.StrEnum):
-    NONE = "none"
-    STEM = "stem"
-    TRUSS = "truss"
-    NEIGHBOUR = "neighbour"
-    REACH = "reach"
-    JOINT_LIMIT = "joint_limit"
-    PERCEPTION = "perception"
-    OTHER = "other"
-    """an arm or camera fault, an interruption: nothing about the node"""
-
-
-_ARM_PARTS = ("base", "shoulder", "upper_arm", "elbow", "forearm", "wrist_1", "wrist_2", "wrist_3", "cutter")
-_PAIR = re.compile(r"([a-z_0-9]+)-([a-z_0-9]+)")
-_TIMES = re.compile(r" x (\d+) candidates")
-
-
-def obstacle_blocker(name: str) -> Blocker:
-    """The category of an obstacle (or robot part, for self-collision) by its name."""
-    if name.startswith("neighbour"):
-        return Blocker.NEIGHBOUR
-    if "stem" in name:
-        return Blocker.STEM
-    if "truss" in name or "fruit" in name:
-        return Blocker.TRUSS
-    if "floor" in name:
-        return Blocker.REACH
-    if any(name.startswith(p) for p in _ARM_PARTS):
-        return Blocker.JOINT_LIMIT  # the arm in its own way (self-collision)
-    return Blocker.REACH
-
-
-def blocker_of(outcome: str) -> Blocker | None:
-    """The category of one candidate's outcome or one failure message (None for a success or
-    an outcome that names nothing)."""
-    text = outcome.strip()
-    if text.startswith("ok"):
-        return None
-    if "crosses the blade plane" in text:
-        return Blocker.TRUSS if "truss" in text.split("crosses")[0] else Blocker.STEM
-    for name, cat in (("OutOfReachError", Blocker.REACH), ("SingularityError", Blocker.REACH),
-                      ("IKConvergenceError", Blocker.REACH), ("JointLimitError", Blocker.JOINT_LIMIT)):
-        if name in text:
-            return cat
-    if "joint limit" in text or "breaks a limit" in text or "over the limit" in text:
-        return Blocker.JOINT_LIMIT
-    pairs = _PAIR.findall(text)
-    for a, b in pairs:
-        # a robot part against an obstacle (or a robot part: self-collision)
-        if a.startswith(_ARM_PARTS) or a.startswith("cutter"):
-            return obstacle_blocker(b)
-    if "collision" in text or "collides" in text:
-        return Blocker.STEM if "stem" in text else Blocker.TRUSS if "truss" in text else None
-    if "out of reach" in text or "singular" in text:
-        return Blocker.REACH
-    return None
+__all__ = ["Blocker", "CutCandidate", "Diagnosis", "PlanFailure", "candidate_counts", "diagnose_outcome",
+           "diagnose_planning", "failure_of", "obstacle_blocker", "replan_record"]
 
 
 @dataclass(frozen=True)
@@ -97,25 +45,29 @@ class Diagnosis:
 
 
 def candidate_counts(tried) -> dict:
-    """Candidates per :class:`Blocker` over ``tried`` [(rotation_deg, outcome)] (an outcome
-    that summarises "x N candidates" counts N)."""
+    """Candidates per :class:`Blocker` over ``tried`` (:class:`CutCandidate` records; one that
+    sums up N candidates counts N; feasible ones and those that name nothing are left out)."""
     counts: dict = {}
-    for _deg, outcome in tried:
-        b = blocker_of(outcome)
-        if b is None:
-            continue
-        m = _TIMES.search(outcome)
-        counts[b] = counts.get(b, 0) + (int(m.group(1)) if m else 1)
+    for c in tried:
+        b = c.blocker
+        if b is not None:
+            counts[b] = counts.get(b, 0) + c.count
     return counts
 
 
-def diagnose_planning(tried, error: str = "") -> Diagnosis:
-    """The blocker of a node the planner found no cycle for: the category of the final error
-    where it names one (a trajectory that collided, a limit), else the most common category
-    among the candidates, out of reach only when nothing else blocked."""
+def diagnose_planning(tried, error="", failure: PlanFailure | None = None) -> Diagnosis:
+    """The blocker of a node the planner found no cycle for: the one its error names (a
+    trajectory that collided, a limit; ``failure``, or the error's own when ``error`` is the
+    exception), else the most common among the candidates, out of reach only when nothing else
+    blocked (also where the error sums up the candidates: no collision-free cut, none in reach).
+    ``error``: the exception or its message (the sentence's first part); without a failure the
+    error names nothing."""
+    if not isinstance(error, str):
+        failure = failure if failure is not None else failure_of(error)
+        error = str(error)
     counts = candidate_counts(tried)
-    main = blocker_of(error) if error else None
-    if main is None or "no collision-free approach" in error or "out of reach for every approach" in error:
+    main = failure.blocker if failure is not None else None
+    if failure is None or failure.candidates_decide:
         ranked = sorted(counts.items(), key=lambda kv: -kv[1])
         others = [k for k, _ in ranked if k != Blocker.REACH]
         main = others[0] if others else (ranked[0][0] if ranked else main or Blocker.REACH)
@@ -125,11 +77,11 @@ def diagnose_planning(tried, error: str = "") -> Diagnosis:
     return Diagnosis(main, detail, counts)
 
 
-def diagnose_outcome(outcome: str, message: str, tried=None) -> Diagnosis:
+def diagnose_outcome(outcome: str, message: str, tried=None, failure: PlanFailure | None = None) -> Diagnosis:
     """The blocker of a cycle that ended with ``outcome`` (``harvest.cycle.Outcome`` values)
     and ``message``: perception outcomes are perception, no scan pose is reach, the planning
-    outcomes are what the planner's record says (:func:`diagnose_planning`; ``tried`` where
-    known, else the message alone)."""
+    outcomes are what the planning error (``failure``) and the planner's record (``tried``,
+    where known) say (:func:`diagnose_planning`)."""
     if outcome in ("harvested", "planned"):
         return Diagnosis(Blocker.NONE, "")
     if outcome in ("no_node", "low_quality", "no_depth", "bad_input"):
@@ -137,14 +89,15 @@ def diagnose_outcome(outcome: str, message: str, tried=None) -> Diagnosis:
     if outcome == "no_scan_pose":
         return Diagnosis(Blocker.REACH, f"no scan view reachable: {message}")
     if outcome in ("collision", "out_of_reach", "planning_failed"):
-        return diagnose_planning(tried or [], message)
+        return diagnose_planning(tried or [], message, failure)
     return Diagnosis(Blocker.OTHER, f"{outcome}: {message.splitlines()[0] if message else ''}")
 
 
 def replan_record(rec: dict):
     """(planner, node, q_start, q_drop, tried, error) for a logged cycle that has base-frame
     keypoints: its best estimate re-planned with the cell's planning settings (as ``harvest
-    replay`` does), the candidates' record collected; None when the record has no estimate."""
+    replay`` does), the candidates' record collected, the planning error (None: it plans now);
+    None when the record has no estimate."""
     import numpy as np
 
     from harvest.planning.cut_geometry import NodeKeypoints
@@ -170,11 +123,11 @@ def replan_record(rec: dict):
         return None
     q_start, q_drop = np.radians(view["q_deg"]), np.radians(pl["q_drop_deg"])
     tried: list = []
-    error = ""
+    error = None
     try:
         planner.plan(node, q_start, q_drop)
     except PlanningError as exc:
-        error = str(exc)
+        error = exc
         try:
             planner.set_scene(node)
             for _ in iter_cut_poses(node, q_start, planner.solver, planner.checker, planner.settings.cut, tried):

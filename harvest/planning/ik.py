@@ -34,6 +34,7 @@ from harvest.planning.errors import (
     OutOfReachError,
     SingularityError,
 )
+from harvest.planning.verdicts import Blocker
 from harvest.robot import RobotModel
 from harvest_core.errors import InputError
 from harvest_core.transforms import Transform
@@ -217,10 +218,11 @@ class IKSolver:
             p = m[:3, 3]
             raise OutOfReachError(
                 f"pose at [{p[0]:.3f}, {p[1]:.3f}, {p[2]:.3f}] m (base frame) is out of reach of the "
-                f"{self.robot.name}: move the robot closer or choose another approach")
+                f"{self.robot.name}: move the robot closer or choose another approach", blocker=Blocker.REACH)
         if len(qs) == 0:
             raise JointLimitError(f"all {found} IK branches for this pose are outside the joint limits of the "
-                                  f"{self.robot.name}: widen the limits or change the approach")
+                                  f"{self.robot.name}: widen the limits or change the approach",
+                                  blocker=Blocker.JOINT_LIMIT)
         model, data, fid = self.robot.model, self.robot.data, self.robot.tcp_frame_id
         target_se3 = pin.SE3(m[:3, :3].copy(), m[:3, 3].copy())
         reasons: list[str] = []
@@ -255,13 +257,19 @@ class IKSolver:
                 continue
             return IKSolution(q, pos_err, rot_err, float(dist), len(qs), sigma)
         if reasons and all(r == "collision" for r in reasons):
+            # (names no obstacle: the solver only knows that each solution collides)
             raise CollisionError(f"all {len(qs)} IK solutions collide with an obstacle or the arm itself: "
                                  "choose another approach or clear the scene")
         if reasons and all(r == "singular" for r in reasons):
             raise SingularityError(f"all {len(qs)} IK solutions are within a singular value of "
-                                   f"{self.min_singular_value} of a singularity: choose another orientation")
+                                   f"{self.min_singular_value} of a singularity: choose another orientation",
+                                   blocker=Blocker.REACH)
+        # the first of the solutions' reasons that names a blocker: the joint limits, then (a
+        # collision names no obstacle) nothing, then a singularity
+        blocker = (Blocker.JOINT_LIMIT if "joint limits" in reasons else None if "collision" in reasons
+                   else Blocker.REACH if "singular" in reasons else None)
         raise IKConvergenceError(f"no IK solution verified ({', '.join(sorted(set(reasons)))}); "
-                                 "the pose may be at the edge of the workspace")
+                                 "the pose may be at the edge of the workspace", blocker=blocker)
 
     def refine(self, target, q0, fallback_seed=None) -> np.ndarray:
         """Newton steps on the Pinocchio model from ``q0`` (a nearby solution, e.g. the previous

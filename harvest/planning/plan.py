@@ -43,9 +43,10 @@ from harvest.planning.cut_geometry import NodeKeypoints
 from harvest.planning.cut_search import CutPose, CutSettings
 from harvest.planning.cutpose import _failure, iter_cut_poses, with_stroke
 from harvest.planning.cycle_plan import CyclePlan, concatenate
-from harvest.planning.errors import CollisionError, LimitViolationError, OutOfReachError, TrajectoryError
+from harvest.planning.errors import CollisionError, JointLimitError, OutOfReachError, TrajectoryError
 from harvest.planning.ik import IKSolver
 from harvest.planning.trajectory import Segment, hold, joint_move, line_move, line_path, reversed_path
+from harvest.planning.verdicts import Blocker, Check, CheckFailure, pair_blocker
 from harvest.planning.workspace import SCAN_DEG, drop_configuration, scan_configuration, synthetic_node
 from harvest.robot import RobotModel
 from harvest.robot.collision import CollisionChecker, set_obstacle_pose
@@ -139,20 +140,24 @@ class Planner:
         q_drop = self.robot._check_q(q_drop)
         for name, q in (("start", q_start), ("drop", q_drop)):
             if not self._position_limits.within(q):
-                raise InputError(f"{name} configuration {np.round(q, 3).tolist()} is outside the joint limits")
+                raise InputError(f"{name} configuration {np.round(q, 3).tolist()} is outside the joint limits",
+                                 blocker=Blocker.JOINT_LIMIT)
         timings = {}
         t0 = time.perf_counter()
         reach = self._reach
         dist = float(np.linalg.norm(node.N - self._shoulder)) if np.all(np.isfinite(node.N)) else np.inf
         if dist > reach:
+            # (names no blocker: the candidates' counts decide, the reach only where nothing else blocks)
             raise OutOfReachError(f"node at {np.round(node.N, 3).tolist()} m is {dist:.2f} m from the shoulder, "
-                                  f"beyond the {self.robot.name}'s reach with the cutter ({reach:.2f} m)")
+                                  f"beyond the {self.robot.name}'s reach with the cutter ({reach:.2f} m)",
+                                  cause=Check.OUT_OF_REACH)
         self.set_scene(node)
         if not self.checker.is_free(q_start):
             d, pair = self.checker.min_distance(q_start)
-            raise CollisionError(f"the start configuration is in collision ({pair}, {d * 1e3:.1f} mm)")
+            raise CollisionError(f"the start configuration is in collision ({pair}, {d * 1e3:.1f} mm)",
+                                 blocker=pair_blocker(pair), cause=Check.START_COLLISION)
         tried: list = []
-        last_error: PlanningError | None = None
+        last: CheckFailure | None = None  # the last cycle's failure
         cuts = iter_cut_poses(node, q_start, self.solver, self.checker, s.cut, tried)
         timings["cut_pose_ms"] = 0.0
         attempts = 0
@@ -165,15 +170,17 @@ class Planner:
             plan = None
             for k, variant in enumerate(self._stroke_variants(cut)):
                 if attempts >= s.max_trajectory_attempts or (k > 0 and (attempt >= s.longer_stroke_candidates
-                                                                        or "approach" not in str(last_error)
-                                                                        and "drop" not in str(last_error))):
+                                                                        or not _longer_stroke_may_help(last))):
                     break  # (the longer stroke helps a joint move that sweeps through the plant, not a stroke)
                 attempts += 1
                 try:
-                    plan = self._plan_through(node, variant, q_start, q_drop, timings)
+                    got = self._plan_through(node, variant, q_start, q_drop, timings)
+                except PlanningError as exc:  # IK along a stroke (or the whole cycle's check): kept as it is
+                    got = CheckFailure.of_error(exc)
+                if isinstance(got, CyclePlan):
+                    plan = got
                     break
-                except PlanningError as exc:
-                    last_error = exc
+                last = got
             if plan is None:
                 if attempts >= s.max_trajectory_attempts:
                     break
@@ -181,10 +188,11 @@ class Planner:
             plan.timings_ms["candidates"] = attempt + 1
             plan.timings_ms["total_ms"] = (time.perf_counter() - t0) * 1e3
             return plan
-        if last_error is None:
+        if last is None:
             raise _failure(node, tried)
-        raise type(last_error)(f"{last_error} (after {s.max_cut_candidates if cut is not None else 'all'} "
-                               "feasible cut poses)")
+        err = last.error()
+        raise type(err)(f"{err} (after {s.max_cut_candidates if cut is not None else 'all'} feasible cut poses)",
+                        blocker=err.blocker, cause=err.cause)
 
     def _stroke_variants(self, cut: CutPose):
         """The cut as planned, then (when its stroke is one of the short ones) the same cut with
@@ -199,9 +207,11 @@ class Planner:
             if longer is not None:
                 yield longer
 
-    def _plan_through(self, node, cut: CutPose, q_start, q_drop, timings) -> CyclePlan:
+    def _plan_through(self, node, cut: CutPose, q_start, q_drop, timings) -> CyclePlan | CheckFailure:
         """Segments built and checked in order, each at most twice: first passing through its
-        end point with the stroke's through speed, then (if that fails a check) stopping."""
+        end point with the stroke's through speed, then (if that fails a check) stopping. The
+        plan, or the failed check that ended it (:meth:`CheckFailure.error` is its planning error);
+        raises what IK along a stroke or the whole cycle's check raises."""
         s, lim, checker = self.settings, self.limits, self.checker
         f = s.speed_fraction
         stroke = dict(v_max=s.stroke_speed_m_s * f, a_max=s.stroke_accel_m_s2 * f * f, j_max=s.stroke_jerk_m_s3 * f**3)
@@ -216,8 +226,8 @@ class Planner:
         stats = {"checks": 0, "clearance": np.inf, "pair": "", "where": -1.0}
         swept_cache: dict = {}
 
-        def accept(seg, from_end: bool = False, probes: tuple = ()) -> str:
-            """'' when the segment passes every check, else the reason.
+        def accept(seg, from_end: bool = False, probes: tuple = ()) -> CheckFailure | None:
+            """None when the segment passes every check, else the failure.
 
             ``probes``: sample indices measured first, a cheap rejection before the complete
             check: a sample closer than the clearance fails the complete check too
@@ -227,42 +237,46 @@ class Planner:
             t_c = time.perf_counter()
             try:
                 if not segment_limits_ok(seg, lim):
-                    return f"{seg.name} breaks a joint limit"
+                    return CheckFailure(Check.LIMIT, f"{seg.name} breaks a joint limit", Blocker.JOINT_LIMIT,
+                                        (seg.name,))
                 for k in probes:
                     d, pair = checker.min_distance(seg.q[k])
                     stats["checks"] += checker.query_classes
                     if d < checker.min_clearance:
                         stats["where"] = k / max(len(seg.q) - 1, 1)
-                        return (f"{seg.name} sample {k} (t={seg.t[k]:.3f} s into it): {pair} closer than "
-                                f"{checker.min_clearance * 1e3:.1f} mm")
+                        return CheckFailure(Check.COLLISION, f"{seg.name} sample {k} (t={seg.t[k]:.3f} s into it): "
+                                            f"{pair} closer than {checker.min_clearance * 1e3:.1f} mm",
+                                            pair_blocker(pair), (seg.name,))
                 sc = segment_collisions(seg, checker, from_end, swept_cache)
                 stats["where"] = sc.where
                 stats["checks"] += sc.checks
                 if sc.min_clearance_m < stats["clearance"]:
                     stats["clearance"], stats["pair"] = sc.min_clearance_m, sc.closest_pair
-                return "" if sc.ok else sc.message
+                return None if sc.ok else CheckFailure(Check.COLLISION, sc.message, sc.blocker, (seg.name,))
             finally:
                 timings["checks_ms"] = timings.get("checks_ms", 0.0) + (time.perf_counter() - t_c) * 1e3
 
         def build(fn, *a, **kw):
-            """The segment, or None with the reason in stats when Ruckig cannot time it."""
+            """The segment, or None with the failure in stats when it cannot be timed (Ruckig
+            cannot, or the limits do not allow the stroke's speed)."""
             t_b = time.perf_counter()
             try:
                 return fn(*a, **kw)
             except TrajectoryError as exc:
                 stats["where"] = -1.0
-                stats["build_error"] = str(exc)
+                stats["build_error"] = CheckFailure(Check(exc.cause) if exc.cause else Check.TIMING, str(exc),
+                                                    Blocker(exc.blocker) if exc.blocker else None)
                 return None
             finally:
                 timings["trajectory_ms"] = timings.get("trajectory_ms", 0.0) + (time.perf_counter() - t_b) * 1e3
 
         # 1-2: approach and the cut stroke (through pre-cut at speed, else stopping there)
-        reason = ""
+        reason: CheckFailure | None = None
         hit = None  # the configuration where the last approach tried collided
         for attempt, v in enumerate(speeds):
             v_pre = pre_line.joint_velocity_at(0.0, v)
             if np.any(np.abs(v_pre) > lim.velocity):
-                reason = "through speed over the joint limits"
+                reason = _THROUGH_SPEED
                 continue
             approach = build(joint_move, "approach", q_start, cut.q_pre_cut, lim, s.dt, v1=v_pre)
             if approach is None:
@@ -300,21 +314,21 @@ class Planner:
                 through_in = v
                 break
         if reason:
-            raise _check_error(reason)
+            return reason
         segments = [approach, cut_seg]
         close = self.robot.cutter.close_time_s
         if close > 0:
             hold_seg = hold("close", cut.q_cut, close, s.dt)
             reason = accept(hold_seg)
             if reason:
-                raise _check_error(reason)
+                return reason
             segments.append(hold_seg)
         # 4-5: retreat stroke and the move to the drop pose (through the retreat pose at speed)
         hit = None  # the configuration where the last drop move tried collided
         for attempt, v in enumerate(speeds):
             v_ret = ret_line.joint_velocity_at(ret_line.length, v)
             if np.any(np.abs(v_ret) > lim.velocity):
-                reason = "through speed over the joint limits"
+                reason = _THROUGH_SPEED
                 continue
             retreat = build(line_move, "retreat", ret_line, lim, s.dt, s_dot1=v, **stroke)
             reason = accept(retreat) if retreat is not None else stats["build_error"]
@@ -334,7 +348,7 @@ class Planner:
             if not reason or stats["where"] > 0.5:
                 break  # (a collision in the second half does not depend on the start speed)
         if reason:
-            raise _check_error(reason)
+            return reason
         segments += [retreat, drop]
         t, q, qd, qdd, _ = concatenate(segments)
         t_c = time.perf_counter()
@@ -359,9 +373,19 @@ def _probes_near(seg: Segment, q_hit: np.ndarray) -> tuple:
     return tuple(range(max(near - PROBE_SPREAD, 0), min(near + PROBE_SPREAD, len(seg.q) - 1) + 1, 2))
 
 
-def _check_error(reason: str) -> PlanningError:
-    if "Ruckig" in reason or "could not time" in reason:
-        return TrajectoryError(f"the cut cycle cannot be timed: {reason}")
-    if "limit" in reason or "speed" in reason:
-        return LimitViolationError(f"the cut cycle breaks a limit: {reason}; nothing was sent")
-    return CollisionError(f"the cut cycle collides: {reason}; nothing was sent")
+_THROUGH_SPEED = CheckFailure(Check.LIMIT, "through speed over the joint limits", Blocker.JOINT_LIMIT)
+"""the joint speeds a stroke's through speed needs at pre-cut or retreat exceed the limits"""
+
+
+def _longer_stroke_may_help(failure: CheckFailure | None) -> bool:
+    """Whether the same cut with the full stroke (a via pose on the approach axis) may plan after
+    ``failure``: where a joint move (approach, drop) failed a check on its samples, or at its seam
+    with a stroke; or where IK along the stroke found no solution within reach, within the joint
+    limits or free, or a joint jump (not a singular or unverified IK solution)."""
+    if failure is None:
+        return False
+    if failure.check is Check.STROKE_JUMP:
+        return True
+    if failure.check is Check.STROKE_IK:
+        return isinstance(failure.raised, (OutOfReachError, JointLimitError, CollisionError))
+    return bool({"approach", "drop"} & set(failure.segments))

@@ -26,6 +26,7 @@ import numpy as np
 
 from harvest.planning.errors import SingularityError, TrajectoryError
 from harvest.planning.ik import IKSolver
+from harvest.planning.verdicts import Blocker, Check
 from harvest.robot import JointLimits
 from harvest_core.transforms import Transform
 
@@ -94,7 +95,7 @@ def _calculate(dof: int, dt: float, p0, p1, v0, v1, vmax, amax, jmax):
     result = otg.calculate(inp, traj)
     if not _ruckig_result_ok(result):
         raise TrajectoryError(f"Ruckig could not time the segment ({result}): check the limits and the "
-                              "target velocity (it must be reachable)")
+                              "target velocity (it must be reachable)", cause=Check.TIMING)
     return traj
 
 
@@ -256,7 +257,7 @@ def line_path(X_start: Transform, X_end: Transform, q_start, solver: IKSolver, s
         if np.max(np.abs(q - qs[-1])) > max_joint_step_per_m * spacing:
             raise SingularityError(f"the straight stroke needs a joint jump of {np.max(np.abs(q - qs[-1])):.2f} rad "
                                    f"between knots {spacing * 1e3:.0f} mm apart: it passes near a singularity; "
-                                   "choose another approach")
+                                   "choose another approach", blocker=Blocker.REACH, cause=Check.STROKE_JUMP)
         qs.append(q)
     q_arr = np.array(qs)
     spline = NaturalCubic(s, q_arr)
@@ -294,7 +295,8 @@ def line_move(name: str, path: LinePath, limits: JointLimits, dt: float = 0.002,
     as_ = min(a_max, float(np.min(limits.acceleration / dq_ds)))
     js = min(j_max, float(np.min(limits.jerk / dq_ds)))
     if s_dot0 > vs or s_dot1 > vs:
-        raise TrajectoryError(f"{name}: requested line speed {max(s_dot0, s_dot1):.3f} m/s exceeds {vs:.3f} m/s")
+        raise TrajectoryError(f"{name}: requested line speed {max(s_dot0, s_dot1):.3f} m/s exceeds {vs:.3f} m/s",
+                              blocker=Blocker.JOINT_LIMIT, cause=Check.LIMIT)  # (over what the limits allow)
     for _attempt in range(6):
         traj = _calculate(1, dt, [0.0], [path.length], [s_dot0], [s_dot1], [vs], [as_], [js])
         t, s, sd, sdd = _sample(traj, dt)
@@ -312,4 +314,5 @@ def line_move(name: str, path: LinePath, limits: JointLimits, dt: float = 0.002,
         scale = 0.95 / over
         vs, as_, js = vs * scale, as_ * scale * scale, js * scale**3
         s_dot0, s_dot1 = min(s_dot0, vs), min(s_dot1, vs)
-    raise TrajectoryError(f"{name}: could not time the straight stroke within the joint limits")
+    raise TrajectoryError(f"{name}: could not time the straight stroke within the joint limits",
+                          blocker=Blocker.JOINT_LIMIT, cause=Check.TIMING)

@@ -57,7 +57,8 @@ from harvest.robot.tool_clearance import ToolClearance
 from harvest_core.errors import InputError
 
 # the obstacle shapes live in harvest.robot.obstacles; they stay importable from here
-__all__ = ["Box", "CollisionChecker", "Cylinder", "Floor", "Obstacle", "PathCheck", "Sphere", "set_obstacle_pose"]
+__all__ = ["Box", "CollisionChecker", "Cylinder", "Floor", "Obstacle", "PathCheck", "Sphere", "pair_parts",
+           "set_obstacle_pose"]
 
 
 @dataclass(frozen=True)
@@ -112,6 +113,8 @@ class CollisionChecker(MotionBounds, ToolClearance):
             add(name, group, joint, geometry, placement)
         n_robot = len(parts)
         for ob in self.obstacles:
+            if "-" in ob.name:
+                raise InputError(f"obstacle name {ob.name!r} contains '-', which joins the names of a pair")
             group, geometry, placement = obstacle_geometry(ob)
             add(ob.name, group, 0, geometry, placement)
 
@@ -306,6 +309,14 @@ class CollisionChecker(MotionBounds, ToolClearance):
     def _pair_name(self, gm, k: int) -> str:
         pair = gm.collisionPairs[k]
         return f"{self.parts[pair.first].name}-{self.parts[pair.second].name}"
+
+
+def pair_parts(pair: str) -> tuple[str, str]:
+    """The two names in a pair's name as the checker reports it (``"cutter_body-stem"``: the robot
+    part first, then the obstacle, or for self-collision the other robot part); ``("", "")`` for
+    ``""`` (no pair). Names hold no ``-``, so this is the inverse of joining them."""
+    first, _, second = pair.partition("-")
+    return first, second
 
 
 def set_obstacle_pose(checker: CollisionChecker, name: str, rotation, translation) -> None:

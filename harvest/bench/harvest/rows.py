@@ -38,7 +38,7 @@ def _reachable(cell) -> dict:
                     pass
             except PlanningError:
                 pass
-            out[i] = (False, diagnose_planning(tried, str(exc)))
+            out[i] = (False, diagnose_planning(tried, exc))
     return out
 
 
@@ -95,7 +95,7 @@ def _run_row(config, base, source: str, weights, nodes: int, log_path: Path, res
                 diag = Diagnosis(Blocker.PERCEPTION, "cut a neighbour instead" if row.get("cut_node_id") != t.node_id
                                  else "cut outside the cutter's tolerance (the estimate was off)")
             else:
-                diag = diagnose_outcome(r.outcome.value, r.message)
+                diag = diagnose_outcome(r.outcome.value, r.message, failure=r.failure)
                 if diag.blocker not in (Blocker.PERCEPTION, Blocker.OTHER) and r.outcome.value != "no_scan_pose":
                     if plannable:  # the estimate plans as blocked, the truth does not
                         diag = Diagnosis(Blocker.PERCEPTION, f"the estimate plans as blocked ({diag.blocker.value}), "
