@@ -24,3 +24,7 @@ class ScanTarget:
     X_W_B: Transform | None = None
     node_id: int | None = None
     note: str = ""
+    """for people: why the target is where it is (or has no scan pose)"""
+    restationed: bool = False
+    """moved to another trolley stop for a reachable scan view
+    (:func:`harvest.planning.station.restation_targets`)"""

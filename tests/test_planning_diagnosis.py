@@ -103,7 +103,7 @@ def test_restation_gives_unreachable_scan_targets_another_stop():
             if old.q_scan is not None:
                 assert new is old
                 continue
-            assert new.q_scan is not None and "along the row" in new.note
+            assert new.q_scan is not None and "along the row" in new.note and new.restationed
             shift = new.X_W_B.translation - old.X_W_B.translation
             assert abs(shift[1]) < 1e-12 and 0 < np.linalg.norm(shift) <= 0.3 + 0.2 + 1e-9  # along the row, lifted
             true_B = cell.world.node_in_base(cell.world.node(new.node_id), new.X_W_B)

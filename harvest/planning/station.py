@@ -101,7 +101,7 @@ def restation_targets(targets: list, world, solver, q_seed, perception) -> list:
     """The scan targets of a simulated row with every target that has no reachable scan pose
     (``q_scan is None``) moved to the nearest trolley stop from which one of the preferred
     viewpoints is reachable (:func:`find_station`, :func:`scan_view_test`); the others as they
-    are. A target moved says so in its ``note``; one that no stop helps keeps its note.
+    are. A target moved says so in its ``note`` (and ``restationed``); one that no stop helps keeps its note.
 
     This is the call ``SimWorld.scan_targets`` needs at its end (``return restation_targets(
     targets, self, solver, q_seed, perception)``); until it is wired there, ``bench harvest``
@@ -124,7 +124,7 @@ def restation_targets(targets: list, world, solver, q_seed, perception) -> list:
             out.append(t)
             continue
         station, (vp, q) = found
-        out.append(replace(t, q_scan=q, viewpoint=vp, X_W_B=station.X_W_B,
+        out.append(replace(t, q_scan=q, viewpoint=vp, X_W_B=station.X_W_B, restationed=True,
                            note=f"no preferred viewpoint from the stop in front of the node: {station.describe()}"))
     return out
 

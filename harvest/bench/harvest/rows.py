@@ -74,7 +74,7 @@ def _run_row(config, base, source: str, weights, nodes: int, log_path: Path, res
                    "reachable": plannable, "outcome": r.outcome.value,
                    "perception_ms": r.timings["perception_ms"], "pose3d_ms": r.timings["pose3d_ms"],
                    "plan_ms": r.timings["plan_ms"], "motion_s": r.timings["motion_s"],
-                   "views": len(r.views), "message": r.message, "restationed": bool(t.note.startswith("no preferred"))
+                   "views": len(r.views), "message": r.message, "restationed": t.restationed
                    and t.q_scan is not None}
             if r.plan is not None:
                 # against the true node nearest to the one that was planned for (the detector
