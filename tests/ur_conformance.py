@@ -109,13 +109,23 @@ class Cell:
             assert c.moveJ(Q0, 3.0, 40.0), self.events()[-400:]
         # the receive interface is a link of its own: wait until its packages show the restored state
         assert _eventually(lambda: self.r.getSafetyStatusBits() == 1 and self.r.getRuntimeState() == 2
-                           and self.r.getRobotMode() == 7), "the receive interface did not see the restored state"
+                           and self.r.getRobotMode() == 7), self._unrestored()
         if moved:  # ... and the robot at rest there
             assert _eventually(lambda: not any(self.r.getTargetQdd()) and not any(self.r.getTargetQd())), \
                 "the receive interface did not see the robot at rest"
         if any(st["tcp_offset"]):  # ... and the TCP back on the flange (a row that reads the pose at once)
             assert _eventually(lambda: np.abs(np.array(self.r.getActualTCPPose()) - _flange(self.r.getActualQ()))
                                .max() < 1e-9), "the receive interface did not see the TCP offset reset"
+
+    def _unrestored(self) -> str:
+        """What the receive link and the emulator show when restore() timed out (a soak run saw it once
+        after the restartSafety row, with no more said)."""
+        r = self.r
+        st = json.loads(self.emu.ask("emulator status"))
+        return (f"the receive interface did not see the restored state: safety bits {r.getSafetyStatusBits()} "
+                f"(want 1), runtime {r.getRuntimeState()} (2), robot mode {r.getRobotMode()} (7), connected "
+                f"{r.isConnected()}; the emulator: safety {st['safety_mode']}, robot mode {st['robot_mode']}, "
+                f"program running {self.c.isProgramRunning()}; events: {self.events()[-500:]}")
 
     def expect_refusal(self, name: str, n0: int) -> None:
         """The program stopped with a logged reason naming ``name``."""
