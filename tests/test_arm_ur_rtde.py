@@ -56,6 +56,10 @@ def _address() -> str:
 def emulator():
     emu = EmulatorProcess(_address(), unlock_delay_s=0.3, q0=Q0, rt_priority=RT).start()
     yield emu
+    try:  # the controller's side of the test, shown by pytest when the test failed (captured output)
+        print("emulator events, last 40:", *emu.events()[-40:], sep="\n  ")
+    except Exception as exc:  # noqa: BLE001 - an emulator a test shut down has no events to give
+        print(f"emulator events: not available ({exc})")
     emu.stop()
 
 
