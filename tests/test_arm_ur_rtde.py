@@ -8,7 +8,6 @@ side; fixtures disconnect the client before stopping it.
 
 from __future__ import annotations
 
-import itertools
 import os
 import signal
 import threading
@@ -16,6 +15,7 @@ import time
 
 import numpy as np
 import pytest
+from loopback import loopback_address
 
 from harvest.arm import (
     CommandRefused,
@@ -35,7 +35,6 @@ from harvest_core.transforms import Transform
 pytestmark = pytest.mark.network
 
 Q0 = np.array([0.0, -1.57, 1.57, -1.57, -1.57, 0.0])
-_counter = itertools.count(1)
 # Real-time scheduling where permitted (root / CAP_SYS_NICE), as on a control PC; HARVEST_TEST_NO_RT=1
 # runs the tests under normal scheduling, as on a machine without that right. The stall timeout, the
 # stream watchdog and every latency budget below come from the scheduling jitter measured for that class
@@ -49,7 +48,7 @@ STALL_S = max(0.5, 2.5 * BUDGETS.stall_notice_s)  # a stall that ends well after
 
 
 def _address() -> str:
-    return f"127.{os.getpid() % 200 + 20}.{next(_counter)}.2"
+    return loopback_address(2)
 
 
 @pytest.fixture

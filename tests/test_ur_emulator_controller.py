@@ -4,12 +4,11 @@ emulator: test_ur_emulator_in_process.py.)"""
 
 from __future__ import annotations
 
-import itertools
-import os
 import time
 
 import numpy as np
 import pytest
+from loopback import eventually, loopback_address
 
 from harvest.arm.realtime import realtime_permitted
 from harvest.ur_emulator.process import EmulatorProcess
@@ -17,21 +16,15 @@ from harvest.ur_emulator.process import EmulatorProcess
 pytestmark = pytest.mark.network
 
 Q0 = [0.0, -1.57, 1.57, -1.57, -1.57, 0.0]
-_counter = itertools.count(1)
 RT = 10 if realtime_permitted(10) else None  # the emulator runs like a controller where permitted
 
 
 def _address() -> str:
-    return f"127.{os.getpid() % 200 + 20}.{next(_counter)}.3"
+    return loopback_address(3)
 
 
 def _eventually(predicate, timeout_s: float = 0.5) -> bool:
-    t_end = time.monotonic() + timeout_s
-    while time.monotonic() < t_end:
-        if predicate():
-            return True
-        time.sleep(0.002)
-    return bool(predicate())
+    return eventually(predicate, timeout_s, poll_s=0.002)
 
 
 @pytest.fixture

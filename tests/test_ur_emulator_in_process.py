@@ -4,14 +4,13 @@ threads (the next real client still moves; a starved reader does not trip the wa
 
 from __future__ import annotations
 
-import itertools
-import os
 import socket
 import struct
 import time
 
 import numpy as np
 import pytest
+from loopback import eventually, loopback_address
 
 from harvest.ur_emulator import URControllerEmulator, check_loopback, wire
 from harvest_core.errors import InputError
@@ -19,20 +18,14 @@ from harvest_core.errors import InputError
 pytestmark = pytest.mark.network
 
 Q0 = [0.0, -1.57, 1.57, -1.57, -1.57, 0.0]
-_counter = itertools.count(1)
 
 
 def _address() -> str:
-    return f"127.{os.getpid() % 200 + 20}.{next(_counter)}.4"
+    return loopback_address(4)
 
 
 def _eventually(predicate, timeout_s: float = 0.5) -> bool:
-    t_end = time.monotonic() + timeout_s
-    while time.monotonic() < t_end:
-        if predicate():
-            return True
-        time.sleep(0.002)
-    return bool(predicate())
+    return eventually(predicate, timeout_s, poll_s=0.002)
 
 
 def test_refuses_non_loopback_addresses():

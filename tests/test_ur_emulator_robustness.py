@@ -7,14 +7,13 @@ connections) and time.
 
 from __future__ import annotations
 
-import itertools
-import os
 import socket
 import struct
 import time
 
 import numpy as np
 import pytest
+from loopback import eventually, loopback_address
 
 from harvest.ur_emulator import URControllerEmulator, wire
 from harvest.ur_emulator.process import EmulatorProcess
@@ -22,11 +21,10 @@ from harvest.ur_emulator.process import EmulatorProcess
 pytestmark = pytest.mark.network
 
 Q0 = [0.0, -1.57, 1.57, -1.57, -1.57, 0.0]
-_counter = itertools.count(1)
 
 
 def _address() -> str:
-    return f"127.{os.getpid() % 200 + 20}.{next(_counter)}.6"
+    return loopback_address(6)
 
 
 def _rss_kb(pid: int) -> int:
@@ -37,12 +35,7 @@ def _rss_kb(pid: int) -> int:
 
 
 def _eventually(predicate, timeout_s: float = 5.0) -> bool:
-    t_end = time.monotonic() + timeout_s
-    while time.monotonic() < t_end:
-        if predicate():
-            return True
-        time.sleep(0.01)
-    return bool(predicate())
+    return eventually(predicate, timeout_s, poll_s=0.01)
 
 
 def _exchange(host: str, port: int, data: bytes, read: bool = False, until: bytes = b"") -> bytes:

@@ -8,35 +8,28 @@ restored before each row), and registers one body per row of docs/ur-rtde-confor
 
 from __future__ import annotations
 
-import itertools
 import json
-import os
 import time
 
 import numpy as np
 import pytest
+from loopback import eventually, loopback_address
 
 from harvest.robot import RobotModel
 from harvest.ur_emulator.process import EmulatorProcess
 
 Q0 = [0.0, -1.57, 1.57, -1.57, -1.57, 0.0]
 Q1 = [0.15, -1.45, 1.4, -1.5, -1.6, 0.2]
-_counter = itertools.count(1)
 MODEL = RobotModel.load("ur5e")
 UNLOCK_S = 0.05
 
 
 def _address() -> str:
-    return f"127.{os.getpid() % 200 + 20}.{next(_counter)}.5"
+    return loopback_address(5)
 
 
 def _eventually(predicate, timeout_s: float = 3.0) -> bool:
-    t_end = time.monotonic() + timeout_s
-    while time.monotonic() < t_end:
-        if predicate():
-            return True
-        time.sleep(0.005)
-    return bool(predicate())
+    return eventually(predicate, timeout_s, poll_s=0.005)
 
 
 def _standing(x) -> bool:
