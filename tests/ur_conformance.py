@@ -85,7 +85,12 @@ class Cell:
         if st["robot_mode"] != 7:
             d.powerOn()
             d.brakeRelease()
-        if not c.isProgramRunning():
+        if st["program"] is None:
+            # decided on the emulator's state: the control interface's own view of the program comes
+            # in its own packages and can still say "running" just after a stop (a soak run beside one
+            # busy process saw that after the restartSafety row: no re-upload, then a timeout below).
+            # Let it see the stop first, or reuploadScript takes the program for running too.
+            assert _eventually(lambda: not c.isProgramRunning()), "the control interface never saw the stop"
             assert c.reuploadScript()
             assert _eventually(c.isProgramRunning), self.events()[-600:]
         if st["mode"] == "freedrive":
@@ -117,8 +122,9 @@ class Cell:
         st = json.loads(self.emu.ask("emulator status"))
         return (f"the receive interface did not see the restored state: safety bits {r.getSafetyStatusBits()} "
                 f"(want 1), runtime {r.getRuntimeState()} (2), robot mode {r.getRobotMode()} (7), connected "
-                f"{r.isConnected()}; the emulator: safety {st['safety_mode']}, robot mode {st['robot_mode']}, "
-                f"program running {self.c.isProgramRunning()}; events: {self.events()[-500:]}")
+                f"{r.isConnected()}; the control interface: program running {self.c.isProgramRunning()}; the emulator: "
+                f"safety {st['safety_mode']}, robot mode {st['robot_mode']}, program {st['program']}; events: "
+                f"{self.events()[-500:]}")
 
     def expect_refusal(self, name: str, n0: int) -> None:
         """The program stopped with a logged reason naming ``name``."""
