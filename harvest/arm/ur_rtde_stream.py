@@ -144,8 +144,9 @@ class URRTDEStreaming(URRTDELink):
         # follow), at most SETTLE_WALL_S of ours; a robot still away from the end then is an error: the
         # caller would otherwise look, or cut, from where the arm is not
         last = rows[-1]
+        ts_start, t_wall_start = last_ts, perf()
         ts_end = last_ts + SETTLE_S
-        t_wall_end = perf() + SETTLE_WALL_S
+        t_wall_end = t_wall_start + SETTLE_WALL_S
         while True:
             t_start = c.initPeriod()
             if np.abs(np.asarray(cycle(last, "settling")) - arr[-1]).max() < 1e-4 or last_ts >= ts_end \
@@ -157,8 +158,11 @@ class URRTDEStreaming(URRTDELink):
         self.cycles_total += n
         final = float(np.abs(np.asarray(r.getActualQ()) - arr[-1]).max())
         if final > SETTLED_RAD:
+            held_s, wall_s = last_ts - ts_start, perf() - t_wall_start
+            bound = (f"the {SETTLE_S:g} s of controller time" if last_ts >= ts_end
+                     else f"our {SETTLE_WALL_S:g} s (the controller's clock advanced {held_s:.3f} s meanwhile)")
             raise ArmTimeout(f"stream_joint_trajectory: the robot ended {final:.4f} rad from the trajectory's end "
-                             f"(> {SETTLED_RAD} rad) after holding it for {SETTLE_S} s of controller time; the "
-                             "robot was stopped")
+                             f"(> {SETTLED_RAD} rad) after holding it for {held_s:.3f} s of controller time "
+                             f"({wall_s:.2f} s of ours; the hold ended at {bound}); the robot was stopped")
         return StreamReport(dt, arr, actual, lateness, missed, self.deadline_tolerance_s, final,
                             extra={"longest_state_gap_s": stale_max})
