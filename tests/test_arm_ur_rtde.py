@@ -247,7 +247,11 @@ def test_fault_mid_stream_stops_robot_raises_specific_error_and_recovers(arm, em
         arm.connect()
     else:
         emulator.resume()
+        pid = arm.client_pid
         arm.connect()
+        # a lost link is connected again from a fresh client process: the old one's ur_rtde clients may be
+        # reconnecting on their own, and tearing them down then crashed it once (SIGSEGV, a soak run)
+        assert arm.client_pid not in (None, pid)
     arm.move_j(Q0 + 0.05)
     np.testing.assert_allclose(arm.joint_positions(), Q0 + 0.05, atol=1e-3)
 

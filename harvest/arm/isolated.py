@@ -138,6 +138,10 @@ class IsolatedURArm(Arm):
         self._conn = None
         self._lock = threading.RLock()
         self._keeper = _Keeper()
+        # set when the child reported a lost link: its ur_rtde clients may be reconnecting from their own
+        # threads, and tearing them down then (what connect() in the child does first) can crash it
+        # (ur_rtde 1.6.5; a soak run saw SIGSEGV in connect() after the controller dropped the links)
+        self._link_lost = False
 
     # ------------------------------------------------------------------ the child process
     @property
@@ -227,6 +231,8 @@ class IsolatedURArm(Arm):
                     if self._alive():
                         self._proc.send_signal(signal.SIGUSR1)
             if kind == "err":
+                if isinstance(value, ConnectionLost):
+                    self._link_lost = True
                 raise value
             if interrupted:
                 raise KeyboardInterrupt
@@ -234,7 +240,14 @@ class IsolatedURArm(Arm):
 
     # ------------------------------------------------------------------ Arm
     def connect(self) -> None:
+        """Connect; after a lost link, in a fresh client process (the old one is ended, not asked to
+        disconnect: the controller's watchdog has stopped the robot already)."""
         with self._lock:
+            if self._link_lost and self._alive():
+                self._proc.kill()
+                _wait(self._proc, 1.0)
+                self._reap()
+            self._link_lost = False
             if not self._alive():
                 self._start()
             self._remote("connect")
