@@ -8,7 +8,6 @@ restored before each row), and registers one body per row of docs/ur-rtde-confor
 
 from __future__ import annotations
 
-import json
 import time
 
 import numpy as np
@@ -66,7 +65,7 @@ class Cell:
         return " | ".join(self.emu.events(prefix))
 
     def n_events(self) -> int:
-        return json.loads(self.emu.ask("emulator status"))["events_total"]
+        return self.emu.status()["events_total"]
 
     def events_since(self, n: int) -> str:
         st = self.emu.state()
@@ -76,7 +75,7 @@ class Cell:
     def restore(self) -> None:
         """Program running, safety normal, robot powered and at rest at Q0 with no TCP offset."""
         c, d = self.c, self.d
-        st = json.loads(self.emu.ask("emulator status"))
+        st = self.emu.status()
         if st["safety_mode"] == 7:
             self.emu.release_emergency_stop()
         if st["safety_mode"] == 3:
@@ -119,7 +118,7 @@ class Cell:
         """What the receive link and the emulator show when restore() timed out (a soak run saw it once
         after the restartSafety row, with no more said)."""
         r = self.r
-        st = json.loads(self.emu.ask("emulator status"))
+        st = self.emu.status()
         return (f"the receive interface did not see the restored state: safety bits {r.getSafetyStatusBits()} "
                 f"(want 1), runtime {r.getRuntimeState()} (2), robot mode {r.getRobotMode()} (7), connected "
                 f"{r.isConnected()}; the control interface: program running {self.c.isProgramRunning()}; the emulator: "

@@ -167,6 +167,10 @@ class EmulatorProcess:
     def state(self) -> dict:
         return json.loads(self.ask("emulator state"))
 
+    def status(self) -> dict:
+        """The small part of :meth:`state` that a caller polls (modes, motion, program, TCP, slider)."""
+        return json.loads(self.ask("emulator status"))
+
     def joint_positions(self) -> np.ndarray:
         return np.array(self.state()["q"])
 
