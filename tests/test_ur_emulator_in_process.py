@@ -209,3 +209,24 @@ def test_the_watchdog_judges_arrival_not_a_starved_reader_and_still_catches_a_si
         events = emu.state()["events"]
         t_stop = next(t for t, e in events if e.startswith("watchdog: no update"))
         assert t_stop - t_silent < 0.1 + 0.3, t_stop - t_silent  # the period, plus this machine's lateness
+
+
+@pytest.mark.parametrize("request_line", ["shutdown", "emulator shutdown"])
+def test_a_shutdown_is_answered_before_the_controller_goes_down(request_line):
+    """The reply to a dashboard shutdown arrives before the connection closes (a soak run beside a
+    busy process once read an end of file instead: the emulator stopped before it replied), then the
+    emulator stops."""
+    host = _address()
+    emu = URControllerEmulator(host, q0=Q0).start()
+    try:
+        with socket.create_connection((host, 29999), timeout=5) as s:
+            got = b""
+            s.sendall(request_line.encode() + b"\n")
+            while chunk := s.recv(4096):
+                got += chunk
+        lines = got.decode().splitlines()
+        assert lines[0].startswith("Connected: Universal Robots Dashboard Server")
+        assert lines[1] == ("Shutting down" if request_line == "shutdown" else "emulator: shutting down")
+        assert _eventually(lambda: not emu.running, 5.0)
+    finally:
+        emu.stop()

@@ -41,6 +41,10 @@ class DashboardServer:
         self.socks: set[socket.socket] = set()
         self.control_socks: set[socket.socket] = set()  # sent 'emulator ...': not dropped by drop_connections
         self.popup: str | None = None
+        self._stop_after_reply: set[socket.socket] = set()
+        """connections that asked for a shutdown: the emulator stops once the reply is sent (a real
+        controller answers 'Shutting down' before it goes down; stopping first closed this
+        connection before the reply, and the client read an end of file)"""
         self.user_role = "PROGRAMMER"
 
     def serve(self, sock: socket.socket, peer: str) -> None:
@@ -72,6 +76,11 @@ class DashboardServer:
                 for line in lines:
                     reply, close = self.answer(line.decode("utf-8", errors="replace").strip(), sock)
                     sock.sendall((reply + "\n").encode("utf-8", errors="replace"))
+                    with emu._lock:
+                        stop = sock in self._stop_after_reply
+                        self._stop_after_reply.discard(sock)
+                    if stop:
+                        threading.Thread(target=emu.stop, daemon=True).start()
                     if close:
                         return
         except OSError:
@@ -80,7 +89,11 @@ class DashboardServer:
             with emu._lock:
                 self.socks.discard(sock)
                 self.control_socks.discard(sock)
+                stop = sock in self._stop_after_reply  # the reply could not be sent: stop all the same
+                self._stop_after_reply.discard(sock)
             net.close(sock)
+            if stop:
+                threading.Thread(target=emu.stop, daemon=True).start()
 
     def drop_all(self) -> None:
         with self.emu._lock:
@@ -98,7 +111,7 @@ class DashboardServer:
             if low.startswith("emulator"):
                 if sock is not None:
                     self.control_socks.add(sock)
-                return self._emulator(low.split()[1:]), False
+                return self._emulator(low.split()[1:], sock), False
             if low == "polyscopeversion":
                 major, minor, bugfix, build = emu.version
                 return f"URSoftware {major}.{minor}.{bugfix}.{build} (Jul 27 2021)", False
@@ -191,13 +204,21 @@ class DashboardServer:
                 emu.event("dashboard: shutdown")
                 emu.robot_mode = POWER_OFF
                 emu.stop_program("shutdown", halt=True)
-                threading.Thread(target=emu.stop, daemon=True).start()
+                self._stop_when_answered(sock)
                 return "Shutting down", True
             if low == "quit":
                 return "Disconnected", True
             return f"could not understand: '{req}'", False
 
-    def _emulator(self, words: list[str]) -> str:
+    def _stop_when_answered(self, sock: socket.socket | None) -> None:
+        """Stop the emulator once the reply on ``sock`` is sent (at once without one). Called with
+        the emulator's lock held."""
+        if sock is None:
+            threading.Thread(target=self.emu.stop, daemon=True).start()
+        else:
+            self._stop_after_reply.add(sock)
+
+    def _emulator(self, words: list[str], sock: socket.socket | None = None) -> str:
         emu = self.emu
         kind = words[0] if words else ""
         arg = None
@@ -217,7 +238,7 @@ class DashboardServer:
         if kind == "script":
             return json.dumps(emu.control_script)
         if kind == "shutdown":
-            threading.Thread(target=emu.stop, daemon=True).start()
+            self._stop_when_answered(sock)
             return "emulator: shutting down"
         if kind == "protective_stop":
             emu.protective_stop("requested through the dashboard")
