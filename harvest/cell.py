@@ -157,7 +157,8 @@ def build_cell(config: CellConfig, base_dir: Path | str = ".", *, log_path: str 
     robot = RobotModel.load(config.planning.robot, cutter=config.planning.cutter)
     cut = CutSettings(cut_distance_m=config.planning.cut_distance_mm / 1000)
     planner = Planner(robot, PlanSettings(speed_fraction=config.planning.speed_fraction,
-                                          floor_z_m=config.planning.floor_z_m, cut=cut))
+                                          floor_z_m=config.planning.floor_z_m, cut=cut,
+                                          drop_window_m=tuple(w / 1e3 for w in config.planning.drop_window_mm)))
     q_drop = np.radians(config.planning.drop_deg) if config.planning.drop_deg else drop_configuration(robot)
     q_home = np.radians(config.planning.home_deg) if config.planning.home_deg else scan_configuration(robot)
     problems = calibration_problems(calibration, calib_path)

@@ -176,7 +176,19 @@ class PlanningSection(ConfigModel):
     """lowest obstacle-free height in the base frame (the trolley / floor) [m]"""
     cut_distance_mm: float = Field(15.0, ge=3.0, le=60.0)
     drop_deg: list[float] | None = Field(None, min_length=6, max_length=6)
+    drop_window_mm: list[float] = Field(default_factory=lambda: [0.0, 0.0, 0.0], min_length=3, max_length=3)
+    """half-sizes [mm] (x, y, z in the base frame) of the box around the drop pose's TCP where the
+    cutter may release the truss: the crate's opening less a margin for the truss. The arm then
+    drops where the way on to the next scan pose is quickest; zeros: always at drop_deg"""
     home_deg: list[float] | None = Field(None, min_length=6, max_length=6)
+
+    @model_validator(mode="after")
+    def _window(self) -> PlanningSection:
+        bad = [w for w in self.drop_window_mm if not 0.0 <= w <= 500.0]
+        if bad:
+            raise ValueError(f"drop_window_mm must be 3 half-sizes between 0 and 500 mm (the crate's opening around "
+                             f"the drop pose's TCP), got {self.drop_window_mm}")
+        return self
 
 
 class ScanSection(ConfigModel):

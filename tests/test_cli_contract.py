@@ -65,6 +65,12 @@ def test_drop_deg_written_in_radians_is_refused(tmp_path, capsys):
     assert load_cell_config(cell, force=True)[0].planning.drop_deg[0] == 2.356  # --force: the rare real case
 
 
+def test_a_negative_drop_window_is_refused(tmp_path, capsys):
+    assert main(["run", "--config", str(_cell(tmp_path, **{"planning.drop_window_mm": [100, -5, 50]}))]) == EXIT_INPUT
+    _, err = _err(capsys)
+    assert "drop_window_mm must be 3 half-sizes between 0 and 500 mm" in err and "[100.0, -5.0, 50.0]" in err
+
+
 def test_a_floor_600_m_down_is_refused(tmp_path, capsys):
     assert main(["run", "--config", str(_cell(tmp_path, **{"planning.floor_z_m": -600}))]) == EXIT_INPUT
     _, err = _err(capsys)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 from types import SimpleNamespace
 
 import numpy as np
@@ -76,7 +77,18 @@ def test_quick_run_reports_the_figures_and_criteria(tmp_path):
     assert all("true_clearance_mm" in r for r in rows if r["outcome"] == "harvested")
     from harvest.cyclelog import iter_cycles
 
-    assert len(list(iter_cycles(tmp_path / "logs" / "ground_truth-row0.jsonl"))) == 3  # kept for harvest replay
+    log = tmp_path / "logs" / "ground_truth-row0.jsonl"
+    cycles = list(iter_cycles(log))
+    assert len(cycles) == 3  # kept for harvest replay
+    # the simulated cell drops within its crate window on the way to the next scan pose; the log
+    # holds both, so a replay re-plans the same cycles (the same drop)
+    assert all(c["planning"]["drop_window_mm"] == [100.0, 100.0, 50.0] for c in cycles)
+    assert all(c["planning"]["q_next_deg"] is not None for c in cycles)
+    from harvest.cli import main
+
+    assert main(["replay", str(log), "--json", str(tmp_path / "replay.json")]) == 0
+    replayed = [r for r in json.loads((tmp_path / "replay.json").read_text()) if r["logged_outcome"] == "harvested"]
+    assert replayed and all(r["duration_s"] == pytest.approx(r["logged_duration_s"]) for r in replayed)
 
 
 def test_rows_are_pooled_and_listed(tmp_path):

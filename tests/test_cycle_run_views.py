@@ -79,11 +79,11 @@ def test_the_cut_is_planned_from_an_earlier_view_when_none_works_from_the_last(s
     real_plan = cell.planner.plan
     starts = []
 
-    def plan_from_scan_pose_only(node, q_start, q_drop):
+    def plan_from_scan_pose_only(node, q_start, q_drop, q_next=None):
         starts.append(np.array(q_start))
         if np.abs(np.asarray(q_start) - target.q_scan).max() > 1e-3:
             raise CollisionError("no cut cycle from this pose (test)")
-        return real_plan(node, q_start, q_drop)
+        return real_plan(node, q_start, q_drop, q_next)
 
     cell.planner.plan = plan_from_scan_pose_only
     r = HarvestCycle(cell, None).run([target])[0]
@@ -104,7 +104,7 @@ def test_when_no_pose_gives_a_cut_cycle_the_first_reason_is_reported(sim_config,
     cell = build_cell(config, base, log_path=tmp_path / "cycles.jsonl", keypoint_source="ground_truth", nodes=2)
     tried = []
 
-    def never(node, q_start, q_drop):
+    def never(node, q_start, q_drop, q_next=None):
         tried.append(q_start)
         raise CollisionError(f"no cut cycle (test, try {len(tried)})")
 
@@ -127,12 +127,12 @@ def test_a_cut_that_collides_on_one_view_s_estimate_is_planned_on_another_view_s
     real_plan = cell.planner.plan
     planned_on = []
 
-    def collide_on_the_first_estimate(node, q_start, q_drop):
+    def collide_on_the_first_estimate(node, q_start, q_drop, q_next=None):
         if not planned_on or np.allclose(node.N, planned_on[0]):
             planned_on.append(np.array(node.N))
             raise CollisionError("cutter_body-stem (test: the first estimate's stem)")
         planned_on.append(np.array(node.N))
-        return real_plan(node, q_start, q_drop)
+        return real_plan(node, q_start, q_drop, q_next)
 
     cell.planner.plan = collide_on_the_first_estimate
     r = HarvestCycle(cell, None).run([target])[0]
@@ -152,7 +152,7 @@ def test_when_every_view_s_estimate_collides_the_cycle_gives_up_without_approach
 
     config, base = sim_config
     cell = build_cell(config, base, log_path=tmp_path / "cycles.jsonl", keypoint_source="ground_truth", nodes=2)
-    cell.planner.plan = lambda node, q_start, q_drop: (_ for _ in ()).throw(CollisionError("no cut (test)"))
+    cell.planner.plan = lambda node, q_start, q_drop, q_next=None: (_ for _ in ()).throw(CollisionError("no cut (test)"))
     r = HarvestCycle(cell, None).run([cell.targets[HARVESTABLE]])[0]
     assert r.outcome == Outcome.COLLISION and "no cut (test)" in r.message
     assert len(r.views) == config.perception.max_views and "views' estimates" in r.message

@@ -118,6 +118,40 @@ def test_configuration_motion_bound_changes_no_plan(robot):
     assert sum(f.report.collision_checks for f, _ in plans) < 0.85 * sum(p.report.collision_checks for _, p in plans)
 
 
+def test_drop_window_drops_inside_it_where_the_way_on_is_quicker(robot):
+    """With a drop window and the next configuration given, the cycle ends inside the window
+    (around the drop pose's TCP), every sample still checked, and drop plus the move on to the
+    next configuration take less time over random nodes than through the drop pose itself;
+    without ``q_next`` (or with a zero window) it ends at the drop pose."""
+    from harvest.planning.plan import PlanSettings
+    from harvest.planning.trajectory import move_duration
+
+    half = np.array([0.1, 0.1, 0.05])
+    fixed, windowed = Planner(robot), Planner(robot, PlanSettings(drop_window_m=tuple(half)))
+    q0, q_drop = scan_configuration(robot), drop_configuration(robot)
+    centre = robot.fk(q_drop).translation
+    q_next = q0 + np.radians([-40.0, 10.0, -15.0, 30.0, 0.0, 45.0])
+    rng = np.random.default_rng(5)
+    way_fixed, way_window, moved = [], [], 0
+    for _ in range(12):
+        node = synthetic_node(rng, robot)
+        try:
+            a = fixed.plan(node, q0, q_drop, q_next)
+        except PlanningError:
+            continue
+        b = windowed.plan(node, q0, q_drop, q_next)
+        assert b.report.ok
+        assert np.all(np.abs(robot.fk(b.q[-1]).translation - centre) <= half + 1e-6)
+        moved += not np.allclose(b.q[-1], q_drop)
+        np.testing.assert_allclose(a.q[-1], q_drop, atol=1e-9)  # no window: the drop pose
+        np.testing.assert_allclose(windowed.plan(node, q0, q_drop).q[-1], q_drop, atol=1e-9)  # no q_next
+        lim = robot.joint_limits
+        way_fixed.append(a.segments[-1].duration + move_duration(a.q[-1], q_next, lim))
+        way_window.append(b.segments[-1].duration + move_duration(b.q[-1], q_next, lim))
+    assert len(way_fixed) >= 6 and moved >= len(way_fixed) // 2
+    assert np.mean(way_window) < np.mean(way_fixed) - 0.05
+
+
 def test_bad_inputs_give_reasons_not_poses(planner, robot):
     q0, q1 = scan_configuration(robot), drop_configuration(robot)
     far = NodeKeypoints.from_points([1.5, -1.5, 0.3], [1.54, -1.5, 0.3], [1.5, -1.5, 0.34], [1.5, -1.5, 0.26])

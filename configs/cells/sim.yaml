@@ -41,6 +41,7 @@ planning:
   floor_z_m: -0.6           # the trolley deck below the base
   cut_distance_mm: 15.0
   drop_deg: [135.0, -120.0, 110.0, 10.0, 90.0, 0.0]   # the crate beside the arm (scan pose turned 45 deg)
+  drop_window_mm: [100.0, 100.0, 50.0]   # release anywhere within +-10 cm of it (a 60 x 40 cm crate)
 scan:
   kind: sim_row
 sim:

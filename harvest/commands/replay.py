@@ -63,7 +63,8 @@ def replan(rec: dict, speed: float | None = None, cut_distance_mm: float | None 
     pl = rec["planning"]
     robot = RobotModel.load(pl["robot"], cutter=pl["cutter"])
     settings = PlanSettings(speed_fraction=speed or pl["speed_fraction"], floor_z_m=pl["floor_z_m"],
-                            cut=CutSettings(cut_distance_m=(cut_distance_mm or pl["cut_distance_mm"]) / 1000))
+                            cut=CutSettings(cut_distance_m=(cut_distance_mm or pl["cut_distance_mm"]) / 1000),
+                            drop_window_m=tuple(w / 1e3 for w in pl.get("drop_window_mm") or (0.0, 0.0, 0.0)))
     planner = Planner(robot, settings)
     kp = views[-1]["keypoints_B"] if rec.get("plan") is None else rec["plan"]["node"]
     node = NodeKeypoints.from_points(kp["N"], kp["P"], kp["U"], kp["D"])
@@ -72,13 +73,14 @@ def replan(rec: dict, speed: float | None = None, cut_distance_mm: float | None 
     else:
         q_start = np.radians(views[-1]["q_deg"])
     q_drop = np.radians(pl["q_drop_deg"])
+    q_next = None if pl.get("q_next_deg") is None else np.radians(pl["q_next_deg"])  # (logs before session 12: none)
     out = {"index": rec.get("index"), "target": rec.get("target", {}).get("name"), "logged_outcome": rec["outcome"]}
     if rec.get("plan") is not None:
         out["logged_duration_s"] = rec["plan"]["duration_s"]
         out["logged_cut_m"] = rec["plan"]["cut_pose"]["cut"]["translation_m"]
     plan = None
     try:
-        plan = planner.plan(node, q_start, q_drop)
+        plan = planner.plan(node, q_start, q_drop, q_next)
         out.update({"replan": "planned", "duration_s": plan.duration_s,
                     "cut_m": plan.cut_pose.cut.translation.tolist(), "plan_ms": plan.timings_ms.get("total_ms")})
         if "logged_cut_m" in out:

@@ -52,6 +52,8 @@ class HarvestCycle:
         self.results: list[CycleResult] = []
         self.motion = Motion(cell)
         self.dt = self.motion.dt
+        self._q_next = None
+        """where the arm goes after the current cycle's drop (the next scan pose, else home)"""
 
     # -------------------------------------------------------------- run
     def run(self, targets=None) -> list[CycleResult]:
@@ -77,6 +79,9 @@ class HarvestCycle:
                 arm.connect()
             motion.stream_to("home", cell.q_home)
             for i, target in enumerate(targets):
+                # where the arm goes after this cycle's drop: the next scan pose, else home
+                later = [t.q_scan for t in targets[i + 1:i + 2] if t.q_scan is not None]
+                self._q_next = np.asarray(later[0], float) if later else cell.q_home
                 res = self.run_target(i, len(targets), target)
                 if res.outcome.ends_run:
                     aborted = CycleAborted(res.message, res.outcome)
@@ -185,7 +190,9 @@ class HarvestCycle:
                          "speed_fraction": cell.config.planning.speed_fraction,
                          "floor_z_m": cell.config.planning.floor_z_m,
                          "cut_distance_mm": cell.config.planning.cut_distance_mm,
-                         "q_drop_deg": np.degrees(cell.q_drop)}}
+                         "q_drop_deg": np.degrees(cell.q_drop),
+                         "drop_window_mm": list(cell.config.planning.drop_window_mm),
+                         "q_next_deg": None if self._q_next is None else np.degrees(self._q_next)}}
         if plan is not None:
             record["plan"] = plan.to_dict()
         if not self.keep_frames:
@@ -303,7 +310,7 @@ class HarvestCycle:
         starts = plan_starts(q_now, views)
         t = time.perf_counter()
         try:
-            return plan_on(cell.planner, best, starts, cell.q_drop)
+            return plan_on(cell.planner, best, starts, cell.q_drop, self._q_next)
         finally:
             timings["plan_ms"] += (time.perf_counter() - t) * 1e3
 

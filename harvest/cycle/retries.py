@@ -52,14 +52,15 @@ def plan_starts(q_now, views: list) -> list[tuple[np.ndarray, str]]:
     return starts
 
 
-def first_plan(planner, node, starts: list, q_drop) -> tuple:
+def first_plan(planner, node, starts: list, q_drop, q_next=None) -> tuple:
     """(plan, q_start, view name) for the first of ``starts`` = [(q_start, view name), ...]
-    that a cut cycle can start from; raises the first start's :class:`PlanningError` when
-    none can."""
+    that a cut cycle can start from (``q_next``: where the arm goes after the drop, see
+    :meth:`harvest.planning.Planner.plan`); raises the first start's :class:`PlanningError`
+    when none can."""
     first = None
     for q_start, name in starts:
         try:
-            return planner.plan(node, q_start, q_drop), q_start, name
+            return planner.plan(node, q_start, q_drop, q_next), q_start, name
         except PlanningError as exc:
             first = first or exc
     raise first
@@ -76,14 +77,14 @@ def plan_outcome(exc: PlanningError) -> Outcome:
     return Outcome.PLANNING_FAILED
 
 
-def plan_on(planner, view, starts: list, q_drop) -> PlanAttempt:
+def plan_on(planner, view, starts: list, q_drop, q_next=None) -> PlanAttempt:
     """Plan the cut cycle on ``view``'s estimate from the first workable start."""
     from harvest.planning.cut_geometry import NodeKeypoints
     from harvest.planning.verdicts import failure_of
 
     try:
         node = NodeKeypoints.from_points(*(view.points_B[k] for k in ("N", "P", "U", "D")))
-        plan, q_start, from_view = first_plan(planner, node, starts, q_drop)
+        plan, q_start, from_view = first_plan(planner, node, starts, q_drop, q_next)
     except PlanningError as exc:
         return PlanAttempt(plan_outcome(exc), str(exc), failure_of(exc))
     return PlanAttempt(None, plan=plan, q_start=q_start, from_view=from_view)

@@ -8,7 +8,9 @@
 2. ``cut``        straight line pre-cut -> cut along the approach axis, ending at rest;
 3. ``close``      stand still while the blades close (``close_time_s`` of the cutter);
 4. ``retreat``    straight line cut -> retreat (back along the approach axis);
-5. ``drop``       joint move retreat -> drop pose, starting with the retreat's end speed.
+5. ``drop``       joint move retreat -> drop pose, starting with the retreat's end speed (with
+   ``drop_window_m`` and the next configuration given, the drop pose may be moved within the
+   crate's window where that makes the way on quicker: :meth:`Planner.drop_candidates`).
 
 Passing through pre-cut and retreat with non-zero speed (``through_fraction`` of the
 stroke speed; Community Ruckig has no waypoints, so this is the segment's target
@@ -45,13 +47,14 @@ from harvest.planning.cutpose import _failure, iter_cut_poses, with_stroke
 from harvest.planning.cycle_plan import CyclePlan, concatenate
 from harvest.planning.errors import CollisionError, JointLimitError, OutOfReachError, TrajectoryError
 from harvest.planning.ik import IKSolver
-from harvest.planning.trajectory import Segment, hold, joint_move, line_move, line_path, reversed_path
+from harvest.planning.trajectory import Segment, hold, joint_move, line_move, line_path, move_duration, reversed_path
 from harvest.planning.verdicts import Blocker, Check, CheckFailure, pair_blocker
 from harvest.planning.workspace import SCAN_DEG, drop_configuration, scan_configuration, synthetic_node
 from harvest.robot import RobotModel
 from harvest.robot.collision import CollisionChecker, set_obstacle_pose
 from harvest.robot.obstacles import Cylinder, Floor, Sphere, _frame_z_to
 from harvest_core.errors import InputError, PlanningError
+from harvest_core.transforms import Transform
 
 # CyclePlan and concatenate live in harvest.planning.cycle_plan, the standard configurations and
 # synthetic nodes in harvest.planning.workspace; they stay importable from here
@@ -82,6 +85,12 @@ class PlanSettings:
     truss_drop_m: float = 0.09
     """truss centre below P [m] (0 radius: no truss)"""
     floor_z_m: float = -0.05
+    drop_window_m: tuple = (0.0, 0.0, 0.0)
+    """half-sizes [m] (x, y, z in B) of the box around the drop pose's TCP where the cutter may
+    release the truss (the crate's opening less a margin for the truss): with the next scan
+    configuration known (``plan(..., q_next=...)``), the drop configuration is the one inside
+    it that makes retreat -> drop -> next scan quicker (:meth:`Planner.drop_candidates`);
+    zeros: always the drop pose itself"""
     max_cut_candidates: int = 4
     """cut poses tried (best first; the nominal ones, then the wide search's) when the trajectory
     through one fails a check"""
@@ -134,11 +143,18 @@ class Planner:
         if s.truss_radius_m > 0:
             set_obstacle_pose(self.checker, "truss", np.eye(3), node.P + np.array([0.0, 0.0, -s.truss_drop_m]))
 
-    def plan(self, node: NodeKeypoints, q_start, q_drop) -> CyclePlan:
+    def plan(self, node: NodeKeypoints, q_start, q_drop, q_next=None) -> CyclePlan:
+        """The cut cycle for ``node`` from ``q_start`` to the drop pose ``q_drop`` [rad]; with
+        ``q_next`` (where the arm goes after the drop, e.g. the next scan configuration) and a
+        ``drop_window_m``, it may drop elsewhere over the crate (:meth:`drop_candidates`)."""
         s = self.settings
         q_start = self.robot._check_q(q_start)
         q_drop = self.robot._check_q(q_drop)
-        for name, q in (("start", q_start), ("drop", q_drop)):
+        named = [("start", q_start), ("drop", q_drop)]
+        if q_next is not None:
+            q_next = self.robot._check_q(q_next)
+            named.append(("next", q_next))
+        for name, q in named:
             if not self._position_limits.within(q):
                 raise InputError(f"{name} configuration {np.round(q, 3).tolist()} is outside the joint limits",
                                  blocker=Blocker.JOINT_LIMIT)
@@ -174,7 +190,7 @@ class Planner:
                     break  # (the longer stroke helps a joint move that sweeps through the plant, not a stroke)
                 attempts += 1
                 try:
-                    got = self._plan_through(node, variant, q_start, q_drop, timings)
+                    got = self._plan_through(node, variant, q_start, q_drop, timings, q_next)
                 except PlanningError as exc:  # IK along a stroke (or the whole cycle's check): kept as it is
                     got = CheckFailure.of_error(exc)
                 if isinstance(got, CyclePlan):
@@ -207,7 +223,33 @@ class Planner:
             if longer is not None:
                 yield longer
 
-    def _plan_through(self, node, cut: CutPose, q_start, q_drop, timings) -> CyclePlan | CheckFailure:
+    def drop_candidates(self, q_retreat, q_drop, q_next) -> list:
+        """Drop configurations to try, best first: the drop pose ``q_drop``, preceded by one
+        inside the drop window when that makes retreat -> drop -> ``q_next`` quicker (the
+        moves' Ruckig durations). That one is the IK solution, seeded half-way between the
+        retreat and next configurations, for that half-way configuration's cutter orientation
+        (the truss falls whatever it is) at its TCP position clamped into the window."""
+        half = np.asarray(self.settings.drop_window_m, float)
+        if q_next is None or not np.any(half > 0):
+            return [q_drop]
+        q_mid = (np.asarray(q_retreat, float) + q_next) / 2
+        X_mid = self.robot.fk(q_mid)
+        centre = self.robot.fk(q_drop).translation
+        target = Transform(X_mid.rotation, np.clip(X_mid.translation, centre - half, centre + half))
+        try:
+            q = self.solver.solve(target, q_mid).q
+        except PlanningError:
+            return [q_drop]
+        if not self._position_limits.within(q):
+            return [q_drop]
+        lim, dt = self.limits, self.settings.dt
+
+        def via(q_d) -> float:
+            return move_duration(q_retreat, q_d, lim, dt) + move_duration(q_d, q_next, lim, dt)
+
+        return [q, q_drop] if via(q) < via(q_drop) - dt else [q_drop]
+
+    def _plan_through(self, node, cut: CutPose, q_start, q_drop, timings, q_next=None) -> CyclePlan | CheckFailure:
         """Segments built and checked in order, each at most twice: first passing through its
         end point with the stroke's through speed, then (if that fails a check) stopping. The
         plan, or the failed check that ended it (:meth:`CheckFailure.error` is its planning error);
@@ -323,30 +365,37 @@ class Planner:
             if reason:
                 return reason
             segments.append(hold_seg)
-        # 4-5: retreat stroke and the move to the drop pose (through the retreat pose at speed)
-        hit = None  # the configuration where the last drop move tried collided
-        for attempt, v in enumerate(speeds):
-            v_ret = ret_line.joint_velocity_at(ret_line.length, v)
-            if np.any(np.abs(v_ret) > lim.velocity):
-                reason = _THROUGH_SPEED
-                continue
-            retreat = build(line_move, "retreat", ret_line, lim, s.dt, s_dot1=v, **stroke)
-            reason = accept(retreat) if retreat is not None else stats["build_error"]
-            if reason:
-                continue
-            drop = build(joint_move, "drop", ret_line.q[-1], q_drop, lim, s.dt, v0=v_ret)
-            if drop is None:
-                reason = stats["build_error"]
-                continue
-            # as for the approach: on the last attempt any colliding sample decides, so probe
-            # around where the previous drop move collided first
-            last = attempt == len(speeds) - 1
-            probes = _probes_near(drop, hit) if last and hit is not None and self.probe_joint_moves else ()
-            reason = accept(drop, probes=probes) or seam_violation(retreat, drop, lim, s.dt)
-            if reason and stats["where"] >= 0:
-                hit = drop.q[min(int(round(stats["where"] * (len(drop.q) - 1))) + 1, len(drop.q) - 1)]
-            if not reason or stats["where"] > 0.5:
-                break  # (a collision in the second half does not depend on the start speed)
+        # 4-5: retreat stroke and the move to the drop pose (through the retreat pose at speed),
+        # to a drop configuration in the window first where that is quicker
+        t_d = time.perf_counter()
+        drops = self.drop_candidates(ret_line.q[-1], q_drop, q_next)
+        timings["drop_ms"] = timings.get("drop_ms", 0.0) + (time.perf_counter() - t_d) * 1e3
+        for q_d in drops:
+            hit = None  # the configuration where the last drop move tried collided
+            for attempt, v in enumerate(speeds):
+                v_ret = ret_line.joint_velocity_at(ret_line.length, v)
+                if np.any(np.abs(v_ret) > lim.velocity):
+                    reason = _THROUGH_SPEED
+                    continue
+                retreat = build(line_move, "retreat", ret_line, lim, s.dt, s_dot1=v, **stroke)
+                reason = accept(retreat) if retreat is not None else stats["build_error"]
+                if reason:
+                    continue
+                drop = build(joint_move, "drop", ret_line.q[-1], q_d, lim, s.dt, v0=v_ret)
+                if drop is None:
+                    reason = stats["build_error"]
+                    continue
+                # as for the approach: on the last attempt any colliding sample decides, so probe
+                # around where the previous drop move collided first
+                last = attempt == len(speeds) - 1
+                probes = _probes_near(drop, hit) if last and hit is not None and self.probe_joint_moves else ()
+                reason = accept(drop, probes=probes) or seam_violation(retreat, drop, lim, s.dt)
+                if reason and stats["where"] >= 0:
+                    hit = drop.q[min(int(round(stats["where"] * (len(drop.q) - 1))) + 1, len(drop.q) - 1)]
+                if not reason or stats["where"] > 0.5:
+                    break  # (a collision in the second half does not depend on the start speed)
+            if not reason:
+                break
         if reason:
             return reason
         segments += [retreat, drop]

@@ -144,6 +144,14 @@ def joint_move(name: str, q0, q1, limits: JointLimits, dt: float = 0.002, v0=Non
     return Segment(name, "joint", t, q, qd, qdd)
 
 
+def move_duration(q0, q1, limits: JointLimits, dt: float = 0.002, v0=None) -> float:
+    """Duration [s] of :func:`joint_move` ``q0 -> q1`` (from ``v0``, to rest) without sampling it."""
+    dof = len(q0)
+    v0 = np.zeros(dof) if v0 is None else v0
+    return float(_calculate(dof, dt, q0, q1, v0, np.zeros(dof), limits.velocity, limits.acceleration,
+                            limits.jerk).duration)
+
+
 def hold(name: str, q, duration: float, dt: float = 0.002) -> Segment:
     """Stand still at ``q`` for ``duration`` [s] (rounded up to a tick)."""
     n = max(1, int(np.ceil(duration / dt - 1e-9)))
