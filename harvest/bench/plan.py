@@ -3,7 +3,8 @@
 Draws N synthetic nodes in reach (``harvest.planning.plan.synthetic_node``: in front of the
 robot, vertical-ish stem, peduncle 35-70 mm at 95-135 deg from N->U, truss below P) and
 plans the whole cycle from the scan configuration to the drop configuration at full speed
-(or --speed): the time per node (wall clock, one core), the cycle's motion time, and the
+(or --speed), the drop moved within ``--drop-window-mm`` on the way back to the scan configuration
+as in the simulated cell (``Planner.drop_candidates``): the time per node (wall clock, one core), the cycle's motion time, and the
 checks. Every sample of every plan is re-checked here, independently, against the joint
 limits (position, velocity, acceleration).
 
@@ -36,6 +37,9 @@ def add_arguments(p) -> None:
     p.add_argument("--cutter", default="default", help="cutter config name (default: default)")
     p.add_argument("-n", "--n", type=int, default=1000, help="number of nodes (default 1000)")
     p.add_argument("--speed", type=float, default=1.0, help="speed fraction (default 1: full speed)")
+    p.add_argument("--drop-window-mm", type=float, nargs=3, default=[100.0, 100.0, 50.0], metavar=("X", "Y", "Z"),
+                   help="half-sizes of the crate window the drop may move within, on the way back to the scan "
+                        "configuration (default 100 100 50, the simulated cell's; 0 0 0: always the drop pose)")
     p.add_argument("--baseline-n", type=int, default=30, help="plans re-checked densely for the baseline (30)")
     p.add_argument("--rows", type=int, default=0,
                    help="also plan the true nodes of this many simulated rows (seeds SEED..; default 0: none)")
@@ -58,15 +62,17 @@ def run(args):
     nb = 5 if args.quick else args.baseline_n
     rng = np.random.default_rng(args.seed)
     robot = RobotModel.load(args.robot, cutter=args.cutter)
-    planner = Planner(robot, PlanSettings(speed_fraction=args.speed))
+    window = tuple(w / 1e3 for w in getattr(args, "drop_window_mm", None) or (0.0, 0.0, 0.0))
+    planner = Planner(robot, PlanSettings(speed_fraction=args.speed, drop_window_m=window))
     lim = planner.limits
     q_start, q_drop = scan_configuration(robot), drop_configuration(robot)
+    q_next = q_start  # back to the scan configuration after the drop
     nodes = [synthetic_node(rng, robot) for _ in range(n)]
 
     warm = np.random.default_rng(args.seed + 1)
     for _ in range(5):  # imports and caches
         try:
-            planner.plan(synthetic_node(warm, robot), q_start, q_drop)
+            planner.plan(synthetic_node(warm, robot), q_start, q_drop, q_next)
         except PlanningError:
             pass
 
@@ -78,7 +84,7 @@ def run(args):
     for node in tqdm(nodes, desc="bench plan", unit="node", leave=False):
         t0, c0 = time.perf_counter(), time.thread_time()
         try:
-            plan = planner.plan(node, q_start, q_drop)
+            plan = planner.plan(node, q_start, q_drop, q_next)
             dt = time.perf_counter() - t0
             times.append(dt)
             cpu_times.append(time.thread_time() - c0)
@@ -228,7 +234,7 @@ def _sim_rows(args):
                 gc.disable()
                 c0 = time.thread_time()
                 try:
-                    plan = cell.planner.plan(node, t.q_scan, cell.q_drop)
+                    plan = cell.planner.plan(node, t.q_scan, cell.q_drop, t.q_scan)
                     wide = plan.cut_pose.tilt_deg > 0 or any(c.tilt_deg or c.wide for c in plan.cut_pose.tried)
                     times["wide" if wide else "nominal"].append((time.thread_time() - c0) * 1e3)
                 except PlanningError:
