@@ -47,14 +47,13 @@ from harvest.planning.cutpose import _failure, iter_cut_poses, with_stroke
 from harvest.planning.cycle_plan import CyclePlan, concatenate
 from harvest.planning.errors import CollisionError, JointLimitError, OutOfReachError, TrajectoryError
 from harvest.planning.ik import IKSolver
-from harvest.planning.trajectory import Segment, hold, joint_move, line_move, line_path, move_duration, reversed_path
+from harvest.planning.trajectory import Segment, hold, joint_move, line_move, line_path, reversed_path
 from harvest.planning.verdicts import Blocker, Check, CheckFailure, pair_blocker
-from harvest.planning.workspace import SCAN_DEG, drop_configuration, scan_configuration, synthetic_node
+from harvest.planning.workspace import SCAN_DEG, drop_candidates, drop_configuration, scan_configuration, synthetic_node
 from harvest.robot import RobotModel
 from harvest.robot.collision import CollisionChecker, set_obstacle_pose
 from harvest.robot.obstacles import Cylinder, Floor, Sphere, _frame_z_to
 from harvest_core.errors import InputError, PlanningError
-from harvest_core.transforms import Transform
 
 # CyclePlan and concatenate live in harvest.planning.cycle_plan, the standard configurations and
 # synthetic nodes in harvest.planning.workspace; they stay importable from here
@@ -224,30 +223,9 @@ class Planner:
                 yield longer
 
     def drop_candidates(self, q_retreat, q_drop, q_next) -> list:
-        """Drop configurations to try, best first: the drop pose ``q_drop``, preceded by one
-        inside the drop window when that makes retreat -> drop -> ``q_next`` quicker (the
-        moves' Ruckig durations). That one is the IK solution, seeded half-way between the
-        retreat and next configurations, for that half-way configuration's cutter orientation
-        (the truss falls whatever it is) at its TCP position clamped into the window."""
-        half = np.asarray(self.settings.drop_window_m, float)
-        if q_next is None or not np.any(half > 0):
-            return [q_drop]
-        q_mid = (np.asarray(q_retreat, float) + q_next) / 2
-        X_mid = self.robot.fk(q_mid)
-        centre = self.robot.fk(q_drop).translation
-        target = Transform(X_mid.rotation, np.clip(X_mid.translation, centre - half, centre + half))
-        try:
-            q = self.solver.solve(target, q_mid).q
-        except PlanningError:
-            return [q_drop]
-        if not self._position_limits.within(q):
-            return [q_drop]
-        lim, dt = self.limits, self.settings.dt
-
-        def via(q_d) -> float:
-            return move_duration(q_retreat, q_d, lim, dt) + move_duration(q_d, q_next, lim, dt)
-
-        return [q, q_drop] if via(q) < via(q_drop) - dt else [q_drop]
+        """Drop configurations to try, best first (:func:`harvest.planning.workspace.drop_candidates`)."""
+        return drop_candidates(self.robot, self.solver, self.limits, self._position_limits,
+                               self.settings.drop_window_m, q_retreat, q_drop, q_next, self.settings.dt)
 
     def _plan_through(self, node, cut: CutPose, q_start, q_drop, timings, q_next=None) -> CyclePlan | CheckFailure:
         """Segments built and checked in order, each at most twice: first passing through its

@@ -1,5 +1,6 @@
-"""The arm's standard configurations (the scan pose it starts from, the drop pose) and random
-plausible nodes inside its reach, for tests, benches and dry runs."""
+"""The arm's standard configurations (the scan pose it starts from, the drop pose and where in the
+crate's window to drop instead) and random plausible nodes inside its reach, for tests, benches
+and dry runs."""
 
 from __future__ import annotations
 
@@ -22,6 +23,38 @@ def drop_configuration(robot: RobotModel) -> np.ndarray:
     q = scan_configuration(robot)
     q[0] += np.pi / 2
     return q
+
+
+def drop_candidates(robot: RobotModel, solver, limits, position_limits, window_m, q_retreat, q_drop, q_next,
+                    dt: float = 0.002) -> list:
+    """Drop configurations to try, best first: the drop pose ``q_drop``, preceded by one inside
+    the drop window (half-sizes ``window_m`` [m] in B around the drop pose's TCP) when that makes
+    retreat -> drop -> ``q_next`` quicker (the moves' Ruckig durations at ``limits``). That one is
+    the IK solution, seeded half-way between the retreat and next configurations, for that
+    half-way configuration's cutter orientation (the truss falls whatever it is) at its TCP
+    position clamped into the window. Without ``q_next`` or a window: ``[q_drop]``."""
+    from harvest.planning.trajectory import move_duration
+    from harvest_core.errors import PlanningError
+    from harvest_core.transforms import Transform
+
+    half = np.asarray(window_m, float)
+    if q_next is None or not np.any(half > 0):
+        return [q_drop]
+    q_mid = (np.asarray(q_retreat, float) + q_next) / 2
+    X_mid = robot.fk(q_mid)
+    centre = robot.fk(q_drop).translation
+    target = Transform(X_mid.rotation, np.clip(X_mid.translation, centre - half, centre + half))
+    try:
+        q = solver.solve(target, q_mid).q
+    except PlanningError:
+        return [q_drop]
+    if not position_limits.within(q):
+        return [q_drop]
+
+    def via(q_d) -> float:
+        return move_duration(q_retreat, q_d, limits, dt) + move_duration(q_d, q_next, limits, dt)
+
+    return [q, q_drop] if via(q) < via(q_drop) - dt else [q_drop]
 
 
 def synthetic_node(rng: np.random.Generator, robot: RobotModel) -> NodeKeypoints:
