@@ -48,9 +48,30 @@ def test_only_collisions_and_planning_failures_are_retried_and_never_when_confir
     pc, confirm = PerceptionSection(), PerceptionSection(confirm_view=True)
     assert r.allowed(Outcome.COLLISION, pc) and r.allowed(Outcome.PLANNING_FAILED, pc)
     assert not r.allowed(Outcome.OUT_OF_REACH, pc) and not r.allowed(Outcome.COLLISION, confirm)
-    assert r.unplanned(["a", "b", "c"]) == "b" and r.failure("no cut") == "no cut"
+    assert r.failure("no cut") == "no cut"
     r.planned.append("b")
-    assert r.unplanned(["a", "b"]) is None and r.failure("no cut") == "no cut (planned on 2 views' estimates)"
+    assert r.failure("no cut") == "no cut (planned on 2 views' estimates)"
+
+
+def _est(name, N, P):
+    return _V(np.zeros(6), name, {"N": np.asarray(N, float), "P": np.asarray(P, float)})
+
+
+def test_another_estimate_is_planned_on_only_where_another_trusted_view_agrees_with_it():
+    """After the first estimate's plan failed, a trusted estimate that no other trusted view
+    agrees with (N 12 mm, peduncle 25 deg: the confirm tolerances) is not planned on; one that
+    agrees with the failed estimate, or with a later view, is."""
+    pc = PerceptionSection()
+    first = _est("V2", [0.0, -0.6, 0.3], [0.04, -0.6, 0.3])
+    near = _est("swing +20 deg", [0.005, -0.6, 0.3], [0.045, -0.6, 0.31])  # 5 mm, 14 deg off: agrees
+    off = _est("swing -20 deg", [0.025, -0.6, 0.3], [0.05, -0.6, 0.33])  # 25 mm off: disagrees with both
+    r = Retries([first])
+    assert r.unplanned([first, off], pc) is None
+    assert r.unplanned([first, off, near], pc) is near
+    r.planned.append(near)
+    assert r.unplanned([first, off, near], pc) is None
+    like_off = _est("V1", [0.028, -0.6, 0.302], [0.053, -0.6, 0.331])  # a later view confirms the other one
+    assert r.unplanned([first, off, near, like_off], pc) is off
 
 
 @pytest.fixture(scope="module")

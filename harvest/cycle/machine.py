@@ -250,12 +250,16 @@ class HarvestCycle:
             if not retries.allowed(attempt.outcome, pcfg):
                 ctx["plan_failure"] = attempt.failure
                 return attempt.outcome, failure
-            if retries.unplanned(search.trusted) is None and pcfg.second_view:
+            if retries.unplanned(search.trusted, pcfg) is None and pcfg.second_view:
                 self._search_views(search, target, views, enter, timings,
-                                   lambda: retries.unplanned(search.trusted) is None)
-            best = retries.unplanned(search.trusted)
+                                   lambda: retries.unplanned(search.trusted, pcfg) is None)
+            best = retries.unplanned(search.trusted, pcfg)
             if best is None:
                 ctx["plan_failure"] = attempt.failure
+                left = [v for v in search.trusted if v not in retries.planned]
+                if left:
+                    failure += (f"; {len(left)} other trusted estimate(s) not planned on: no other view agreed "
+                                "with them")
                 return attempt.outcome, failure
             enter(State.PLAN, f"again on the {best.viewpoint} view's estimate: {attempt.reason}")
             retries.planned.append(best)

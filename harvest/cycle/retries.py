@@ -11,7 +11,11 @@ Decides:
   the error says for code (its blocker and check: a :class:`~harvest.planning.verdicts.PlanFailure`);
 * whether another view's estimate is planned on (:class:`Retries`): the collision model of
   the stem and truss is the estimate, so after a COLLISION or PLANNING_FAILED (never with
-  ``perception.confirm_view``) the other trusted views' estimates are tried, one by one.
+  ``perception.confirm_view``) the other trusted views' estimates are tried, one by one; only
+  one that another trusted view agrees with (:func:`harvest.cycle.trust.views_agree`): where a
+  trusted estimate plans as blocked, a different estimate that plans cleanly is more often
+  wrong than right (session 9's rows: the one such cut that no other view agreed with was
+  20 mm and 40 deg off; the three that another view confirmed were within tolerance).
 """
 
 from __future__ import annotations
@@ -100,9 +104,13 @@ class Retries:
         """Whether a plan that ended in ``outcome`` may be tried on another estimate."""
         return outcome in RETRY_ON and not pc.confirm_view
 
-    def unplanned(self, trusted: list):
-        """The first trusted view not planned on yet, or None."""
-        return next((v for v in trusted if v not in self.planned), None)
+    def unplanned(self, trusted: list, pc):
+        """The first trusted view not planned on yet that another trusted view agrees with
+        (``pc``: the perception section, its ``confirm_*`` tolerances), or None."""
+        from harvest.cycle.trust import views_agree
+
+        return next((v for v in trusted if v not in self.planned
+                     and any(views_agree(v, w, pc) for w in trusted if w is not v)), None)
 
     def failure(self, reason: str) -> str:
         """The message of the cycle's planning failure (how many estimates were tried)."""
