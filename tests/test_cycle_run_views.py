@@ -174,36 +174,49 @@ def test_a_peduncle_out_of_the_image_plane_gets_a_square_on_view(sim_config, tmp
     cell.close()
 
 
-def test_a_later_view_without_depth_fails_that_view_and_a_scan_view_without_depth_ends_the_run(sim_config, tmp_path):
-    """A second view from a new place may see nothing in range (inside the foliage): that view
-    fails and the cycle goes on; a scan view without depth is a camera fault and ends the run."""
+def test_a_view_without_depth_fails_that_view_and_two_scan_views_in_a_row_without_depth_end_the_run(
+        sim_config, tmp_path):
+    """A view from a new place may see nothing in range (a leaf against the lens): that view fails
+    and the cycle goes on, also when it is the scan view (a bench run once ended on one). Two scan
+    views in a row without depth, and none with depth between, are a camera fault: the run ends."""
     import dataclasses
 
+    from harvest.camera.interface import require_depth
     from harvest.cycle import CycleAborted
 
     config, base = sim_config
-    config = config.model_copy(update={"perception": config.perception.model_copy(update={"max_out_of_plane_deg": 1.0, "slanted_peduncle_deg": None})})
     cell = build_cell(config, base, log_path=tmp_path / "cycles.jsonl", keypoint_source="ground_truth", nodes=2)
-    camera, real_capture, captures = cell.camera, cell.camera.capture, []
-    config_views = config.perception.max_views
+    camera, real_capture = cell.camera, cell.camera.capture
+    now = {"index": -1, "n": 0}
+
+    def on_event(index, total, name, state, text):
+        if index != now["index"]:
+            now.update(index=index, n=0)
 
     def capture():
         frame = real_capture()
-        captures.append(len(captures))
-        if len(captures) == 2 or len(captures) > config_views:  # the first node's second view; the second node's scan
-            from harvest.camera.interface import require_depth
-
+        now["n"] += 1
+        i, n = now["index"], now["n"]
+        # cycle 0: its second view; cycle 1: its scan view; cycles 2 and 3: every view
+        if (i == 0 and n == 2) or (i == 1 and n == 1) or i >= 2:
             return require_depth(dataclasses.replace(frame, depth_m=np.zeros_like(frame.depth_m)), "test camera")
         return frame
 
     camera.capture = capture
+    hard, easy = cell.targets[HARVESTABLE], cell.targets[0]
+    config = config.model_copy(update={"perception": config.perception.model_copy(update={"max_out_of_plane_deg": 1.0,
+                                                                                         "slanted_peduncle_deg": None})})
+    cell.config = config  # every view doubted: cycle 0 takes a second view
     with CycleLog(cell.log_path) as log:
-        cycle = HarvestCycle(cell, log)
+        cycle = HarvestCycle(cell, log, on_event=on_event)
         with pytest.raises(CycleAborted) as info:
-            cycle.run([cell.targets[HARVESTABLE], cell.targets[0]])
-    first = cycle.results[0]
-    assert first.outcome != Outcome.CAMERA_ERROR and len(first.views) == config_views, first.message
-    assert first.views[1].failure == ViewFailure.NO_DEPTH_FRAME and first.views[1].frame is None
-    assert info.value.outcome == Outcome.CAMERA_ERROR and "valid depth" in str(info.value)
-    assert read_log(cell.log_path).records[-1]["aborted"] == Outcome.CAMERA_ERROR.value
+            cycle.run([hard, easy, hard, easy])
+    r0, r1, r2 = cycle.results[:3]
+    assert r0.views[1].failure == ViewFailure.NO_DEPTH_FRAME and r0.outcome != Outcome.CAMERA_ERROR
+    assert r1.views[0].failure == ViewFailure.NO_DEPTH_FRAME and len(r1.views) >= 2  # looked again from elsewhere
+    assert r1.views[1].failure is None and r1.views[1].points_B is not None and r1.outcome != Outcome.CAMERA_ERROR
+    assert r2.outcome == Outcome.NO_DEPTH  # the first scan view of two in a row without depth: that cycle only
+    assert all(v.failure == ViewFailure.NO_DEPTH_FRAME for v in r2.views)
+    assert info.value.outcome == Outcome.CAMERA_ERROR and "2 scan views in a row without depth" in str(info.value)
+    assert len(cycle.results) == 4 and read_log(cell.log_path).records[-1]["aborted"] == Outcome.CAMERA_ERROR.value
     cell.close()

@@ -36,6 +36,10 @@ from harvest.cycle.retries import PlanAttempt, Retries, plan_on, plan_starts
 from harvest.cycle.view_policy import NextView, ViewSearch, camera_poses, scan_aim, view_options
 from harvest_core.errors import ArmError, HarvestError
 
+SCANS_WITHOUT_DEPTH = 2
+"""scan views in a row without depth (and no capture with depth between) that end the run as a
+camera fault; one alone is a blocked view (a leaf against the lens) and only fails that view"""
+
 
 class HarvestCycle:
     """Runs cycles on a :class:`harvest.cell.Cell`.
@@ -53,6 +57,8 @@ class HarvestCycle:
         self.motion = Motion(cell)
         self.dt = self.motion.dt
         self._q_next = None
+        self._scans_without_depth = 0
+        """scan views in a row that delivered no depth (none with depth since)"""
         """where the arm goes after the current cycle's drop (the next scan pose, else home)"""
 
     # -------------------------------------------------------------- run
@@ -338,17 +344,22 @@ class HarvestCycle:
         try:
             frame = camera.capture()
         except NoDepthFrameError as exc:
+            # a view from a new place may see nothing in range (a leaf against the lens, the
+            # aisle): this view fails and the next one is tried, the scan view's too. A camera
+            # that has lost its depth stream ends the run at the second scan view in a row
+            # without depth (no capture with depth between)
             if expect_B is None:
-                raise  # the scan view: a camera without depth ends the run (before anything moves closer)
-            # another view, from a new place: that place sees nothing in range (inside the
-            # foliage, into the aisle); this view fails, the next one is tried, and a camera
-            # that has really lost its depth stream stops the run at the next scan view
+                self._scans_without_depth += 1
+                if self._scans_without_depth >= SCANS_WITHOUT_DEPTH:
+                    raise NoDepthFrameError(f"{self._scans_without_depth} scan views in a row without depth, and "
+                                            f"none with depth between: {exc}") from exc
             timings["capture_ms"] += (time.perf_counter() - t) * 1e3
             view = fail(View(viewpoint, q, X_B_T, X_B_C, None), ViewFailure.NO_DEPTH_FRAME,
                         f"no depth in this view: {exc}")
             enter(State.DETECT, view.error)
             return view
         timings["capture_ms"] += (time.perf_counter() - t) * 1e3
+        self._scans_without_depth = 0
         view = View(viewpoint, q, X_B_T, X_B_C, frame)
         perceive(view, cell.keypoints, camera, cell.config.perception, expect_B, timings, enter,
                  aim_depth_m=cell.config.perception.view_distance_m if self._scan_aimed() else None,
