@@ -3,10 +3,10 @@
 Draws N synthetic nodes in reach (``harvest.planning.plan.synthetic_node``: in front of the
 robot, vertical-ish stem, peduncle 35-70 mm at 95-135 deg from N->U, truss below P) and
 plans the whole cycle from the scan configuration to the drop configuration at full speed
-(or --speed), the drop moved within ``--drop-window-mm`` on the way back to the scan configuration
-as in the simulated cell (``Planner.drop_candidates``): the time per node (wall clock, one core), the cycle's motion time, and the
-checks. Every sample of every plan is re-checked here, independently, against the joint
-limits (position, velocity, acceleration).
+(or --speed), the drop moved within ``--drop-window-mm`` on the way back to the scan
+configuration as in the simulated cell (``Planner.drop_candidates``): the time per node (wall
+clock, one core), the cycle's motion time, and the checks. Every sample of every plan is
+re-checked here, independently, against the joint limits (position, velocity, acceleration).
 
 Baseline, measured in the same run on the first M successful plans: collision checking of
 every 500 Hz sample with the same coal geometry (the naive complete-at-the-samples method)
@@ -62,7 +62,7 @@ def run(args):
     nb = 5 if args.quick else args.baseline_n
     rng = np.random.default_rng(args.seed)
     robot = RobotModel.load(args.robot, cutter=args.cutter)
-    window = tuple(w / 1e3 for w in getattr(args, "drop_window_mm", None) or (0.0, 0.0, 0.0))
+    window = tuple(w / 1e3 for w in args.drop_window_mm)
     planner = Planner(robot, PlanSettings(speed_fraction=args.speed, drop_window_m=window))
     lim = planner.limits
     q_start, q_drop = scan_configuration(robot), drop_configuration(robot)

@@ -57,9 +57,9 @@ class HarvestCycle:
         self.motion = Motion(cell)
         self.dt = self.motion.dt
         self._q_next = None
+        """where the arm goes after the current cycle's drop (the next scan pose, else home)"""
         self._scans_without_depth = 0
         """scan views in a row that delivered no depth (none with depth since)"""
-        """where the arm goes after the current cycle's drop (the next scan pose, else home)"""
 
     # -------------------------------------------------------------- run
     def run(self, targets=None) -> list[CycleResult]:

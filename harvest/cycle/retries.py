@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from harvest.cycle.outcomes import Outcome
+from harvest.cycle.trust import views_agree
 from harvest_core.errors import PlanningError
 
 RETRY_ON = (Outcome.COLLISION, Outcome.PLANNING_FAILED)
@@ -107,8 +108,6 @@ class Retries:
     def unplanned(self, trusted: list, pc):
         """The first trusted view not planned on yet that another trusted view agrees with
         (``pc``: the perception section, its ``confirm_*`` tolerances), or None."""
-        from harvest.cycle.trust import views_agree
-
         return next((v for v in trusted if v not in self.planned
                      and any(views_agree(v, w, pc) for w in trusted if w is not v)), None)
 

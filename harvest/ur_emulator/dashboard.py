@@ -76,11 +76,7 @@ class DashboardServer:
                 for line in lines:
                     reply, close = self.answer(line.decode("utf-8", errors="replace").strip(), sock)
                     sock.sendall((reply + "\n").encode("utf-8", errors="replace"))
-                    with emu._lock:
-                        stop = sock in self._stop_after_reply
-                        self._stop_after_reply.discard(sock)
-                    if stop:
-                        threading.Thread(target=emu.stop, daemon=True).start()
+                    self._stop_if_asked(sock)
                     if close:
                         return
         except OSError:
@@ -89,11 +85,8 @@ class DashboardServer:
             with emu._lock:
                 self.socks.discard(sock)
                 self.control_socks.discard(sock)
-                stop = sock in self._stop_after_reply  # the reply could not be sent: stop all the same
-                self._stop_after_reply.discard(sock)
             net.close(sock)
-            if stop:
-                threading.Thread(target=emu.stop, daemon=True).start()
+            self._stop_if_asked(sock)  # the reply could not be sent: stop all the same
 
     def drop_all(self) -> None:
         with self.emu._lock:
@@ -217,6 +210,15 @@ class DashboardServer:
             threading.Thread(target=self.emu.stop, daemon=True).start()
         else:
             self._stop_after_reply.add(sock)
+
+    def _stop_if_asked(self, sock: socket.socket) -> None:
+        """Stop the emulator (on a thread of its own) if ``sock`` asked for a shutdown that is not
+        under way yet."""
+        with self.emu._lock:
+            asked = sock in self._stop_after_reply
+            self._stop_after_reply.discard(sock)
+        if asked:
+            threading.Thread(target=self.emu.stop, daemon=True).start()
 
     def _emulator(self, words: list[str], sock: socket.socket | None = None) -> str:
         emu = self.emu
