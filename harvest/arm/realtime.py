@@ -7,7 +7,10 @@ them, which is how the ur_rtde clients' receive threads get it too.
 
 from __future__ import annotations
 
+import gc
 import os
+import threading
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 
@@ -101,3 +104,66 @@ def stream_budgets(realtime: bool) -> StreamBudgets:
     if realtime:
         return StreamBudgets(True, jitter, stall_timeout_s=0.02, stream_watchdog_hz=50.0)
     return StreamBudgets(False, jitter, stall_timeout_s=0.2, stream_watchdog_hz=5.0)
+
+
+# --------------------------------------------------------------------------- the garbage collector
+#
+# A full (generation 2) collection of the cyclic garbage collector holds the GIL while it scans every
+# tracked object of the process, and no other thread runs meanwhile: not the keep-alive thread (the
+# 200 ms idle watchdog), not the stream (its 20 ms watchdog under SCHED_FIFO). Measured 2026-12-18 on
+# an idle machine: 160 ms in a process that has imported torch, torchvision, open3d, cv2 and pinocchio
+# (380 000 objects), 200-260 ms in the test process. CI saw one stop a stream: "no update of
+# input_int_register_0 for 20 ms (the last update arrived 23 ms ago, nothing unread)".
+#
+# So, while a connection holds a controller's watchdog, the objects that existed when it connected are
+# frozen (gc.freeze: moved to a generation the collector never scans); a full collection then scans only
+# what was created since, a small fraction. And while a stream runs, automatic collection is off
+# (gc.disable): a stream allocates no lasting garbage, and any pause is a missed deadline.
+
+_gc_lock = threading.Lock()
+_frozen_by = 0  # connections holding the freeze
+_undo_freeze = False  # did we freeze first (else someone else froze before us: leave theirs)
+_paused_by = 0  # streams holding automatic collection off
+_was_enabled = True
+
+
+def freeze_collector() -> None:
+    """A connection to a controller starts: freeze the objects that exist now (counted; pair with
+    :func:`thaw_collector`). They return to the collector's care when the last connection ends."""
+    global _frozen_by, _undo_freeze
+    with _gc_lock:
+        if _frozen_by == 0:
+            _undo_freeze = gc.get_freeze_count() == 0
+        _frozen_by += 1
+        gc.freeze()
+
+
+def thaw_collector() -> None:
+    """A connection ends: when it was the last, unfreeze (unless the process had frozen objects itself
+    before, which only it may undo)."""
+    global _frozen_by
+    with _gc_lock:
+        if _frozen_by == 0:
+            return
+        _frozen_by -= 1
+        if _frozen_by == 0 and _undo_freeze:
+            gc.unfreeze()
+
+
+@contextmanager
+def collector_paused():
+    """No automatic garbage collection while the block runs (a stream); restored after (counted, so
+    that two streams in one process may overlap)."""
+    global _paused_by, _was_enabled
+    with _gc_lock:
+        if _paused_by == 0:
+            _was_enabled = gc.isenabled()
+            gc.disable()
+        _paused_by += 1
+    try:
+        yield
+    finally:
+        with _gc_lock:
+            _paused_by -= 1
+            if _paused_by == 0 and _was_enabled:
+                gc.enable()

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import enum
 import time
+from contextlib import nullcontext
 
 import numpy as np
 
@@ -37,6 +38,7 @@ from harvest.arm.interface import (
     StreamReport,
     check_trajectory,
 )
+from harvest.arm.realtime import collector_paused
 from harvest.arm.sim_robot import DT, Mode, SimulatedUR
 from harvest_core.transforms import Transform
 
@@ -275,6 +277,13 @@ class SimulatedArm(Arm):
         n_sub = int(round(dt / DT))
         actual = np.empty_like(arr)
         lateness = np.zeros(len(arr))
+        with collector_paused() if self.realtime else nullcontext():  # as URRTDEArm's stream
+            self._stream(arr, dt, n_sub, actual, lateness, lookahead_time, gain)
+        missed = int(np.count_nonzero(lateness > self.deadline_tolerance_s))
+        return StreamReport(dt, arr, actual, lateness, missed, self.deadline_tolerance_s,
+                            float(np.abs(self.robot.q - arr[-1]).max()))
+
+    def _stream(self, arr, dt, n_sub, actual, lateness, lookahead_time, gain) -> None:
         t_cycle = time.perf_counter()
         for i, sample in enumerate(arr):
             self.robot.servo_j(sample, dt, lookahead_time, gain)
@@ -297,9 +306,6 @@ class SimulatedArm(Arm):
             self._raise_if_faulted("stream_joint_trajectory")
         self.robot.stop(10.0)
         self._run_until_done("stream_joint_trajectory", 0.5)
-        missed = int(np.count_nonzero(lateness > self.deadline_tolerance_s))
-        return StreamReport(dt, arr, actual, lateness, missed, self.deadline_tolerance_s,
-                            float(np.abs(self.robot.q - arr[-1]).max()))
 
     def stop(self) -> None:
         self._enter("stop")

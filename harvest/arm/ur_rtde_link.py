@@ -21,7 +21,7 @@ from harvest.arm.interface import (
     SafetyState,
     safety_state_from_bits,
 )
-from harvest.arm.realtime import enter_realtime, leave_realtime
+from harvest.arm.realtime import enter_realtime, freeze_collector, leave_realtime, thaw_collector
 from harvest_core.transforms import Transform
 
 PLAYING = 2
@@ -80,6 +80,7 @@ class URRTDELink(Arm):
         self._link_lost = False
         self._keepalive: threading.Thread | None = None
         self._keepalive_stop = threading.Event()
+        self._froze_collector = False  # this connection holds the collector's freeze (harvest.arm.realtime)
         self._kick_allowed = threading.Event()  # cleared while streaming: the stream feeds the watchdog
         self._kick_allowed.set()
         self._tcp = Transform.identity()
@@ -122,6 +123,10 @@ class URRTDELink(Arm):
                         f"({exc}); check the address, the network and that the robot is on"
                     ) from exc
                 time.sleep(0.2)
+        # from here on the controller's watchdog counts on this process: a full garbage collection
+        # (0.2 s and more in a process that has imported torch and open3d) would stop the program
+        freeze_collector()
+        self._froze_collector = True
         with self._lock:
             if self.tcp_offset is not None:
                 self._call("setTcp", self._c.setTcp, self.tcp_offset.as_ur_pose().tolist())
@@ -176,6 +181,9 @@ class URRTDELink(Arm):
         if self._keepalive is not None and self._keepalive is not threading.current_thread():
             self._keepalive.join(timeout=5.0)
         self._keepalive = None
+        if self._froze_collector:
+            self._froze_collector = False
+            thaw_collector()
         for obj in (self._io, self._r, self._c):
             if obj is not None:
                 try:

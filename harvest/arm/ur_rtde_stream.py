@@ -18,7 +18,7 @@ from harvest.arm.interface import (
     check_trajectory,
     safety_state_from_bits,
 )
-from harvest.arm.realtime import enter_realtime, leave_realtime
+from harvest.arm.realtime import collector_paused, enter_realtime, leave_realtime
 from harvest.arm.ur_rtde_link import PLAYING, URRTDELink
 from harvest_core.errors import ArmError
 
@@ -51,7 +51,8 @@ class URRTDEStreaming(URRTDELink):
             self._kick_allowed.clear()
             restore = enter_realtime(self.rt_priority)
             try:
-                report = self._stream(arr, dt, lookahead_time, gain)
+                with collector_paused():  # a collection's pause is a missed deadline, or a stopped program
+                    report = self._stream(arr, dt, lookahead_time, gain)
                 # still under SCHED_FIFO: the stream's watchdog (1/stream_watchdog_hz, 20 ms by default)
                 # runs until servoStop arrives; sent at normal priority it came too late beside the
                 # real-time threads now and then, and the controller stopped the program
