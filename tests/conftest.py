@@ -1,3 +1,5 @@
+import signal
+
 import numpy as np
 import pytest
 
@@ -25,3 +27,13 @@ def noisy():
     from pose3d_scenes import make_scene
 
     return make_scene(alpha_up_deg=65.0, noise_rel=0.004, seed=3)
+
+
+@pytest.fixture
+def ctrl_c_reaches_python():
+    """During the test, SIGINT raises KeyboardInterrupt in this process, as at a terminal. A suite started
+    as a background job of a script inherits SIGINT ignored (POSIX), and Python then installs no handler
+    for it: a Ctrl-C test would fail for how the suite was started, not for what it tests."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)

@@ -303,7 +303,7 @@ def test_client_crash_mid_stream_is_connection_lost_and_robot_stops(arm, emulato
     np.testing.assert_allclose(arm.joint_positions(), Q0 + 0.05, atol=1e-3)
 
 
-def test_ctrl_c_during_a_move_interrupts_the_call_and_the_arm_can_stop(arm, emulator):
+def test_ctrl_c_during_a_move_interrupts_the_call_and_the_arm_can_stop(arm, emulator, ctrl_c_reaches_python):
     """A Ctrl-C reaches this process; the move in the client ends as it would in-process."""
     far = Q0 + np.array([1.0, 0.0, 0.0, 0.0, 0.0, 1.0])
     timer = threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT))

@@ -126,12 +126,19 @@ def test_kill_9_during_a_run_leaves_a_readable_log(tmp_path):
     assert contents.damaged_lines in ([], [len(log.read_bytes().split(b"\n"))])  # at most a cut-short last line
 
 
+def _sigint_as_at_a_terminal() -> None:
+    """The child's SIGINT at its default: a suite started as a background job of a script has it ignored,
+    and the child would inherit that (see the fixture ctrl_c_reaches_python)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_ctrl_c_stops_the_arm_and_ends_the_run(tmp_path):
     log = tmp_path / "cycles.jsonl"
     env = dict(os.environ, PYTHONPATH=str(REPO))
     proc = subprocess.Popen([sys.executable, "-m", "harvest", "run", "--config", "sim", "--keypoints", "ground_truth",
                              "--nodes", "25", "--log", str(log)], cwd=REPO, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            preexec_fn=_sigint_as_at_a_terminal)  # however the suite itself was started
     try:
         _wait_for_records(proc, log, 2)  # run_start + 1 cycle
         proc.send_signal(signal.SIGINT)

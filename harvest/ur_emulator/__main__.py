@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import signal
 import sys
 import threading
@@ -36,6 +37,10 @@ def serve(args) -> int:
                                unlock_delay_s=args.unlock_delay, allow_non_loopback=args.allow_non_loopback,
                                rt_priority=args.rt_priority)
     emu.start()
+    # a controller's 500 Hz loop never pauses: a full garbage collection of what this process has loaded
+    # (18 ms measured on an idle machine, more under load) stalled its state stream past a client's 20 ms
+    # stall timeout. Frozen, those objects are never scanned again (harvest.arm.realtime explains).
+    gc.freeze()
     print(f"ur-emulator listening on {args.host} (RTDE {RTDE_PORT}, script {SCRIPT_PORT}, dashboard "
           f"{DASHBOARD_PORT}); faults: dashboard 'emulator protective_stop|emergency_stop|"
           "release_emergency_stop|drop_connections [s]|stall_stream [s]|resume|state|shutdown'; Ctrl-C stops",
