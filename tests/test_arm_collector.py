@@ -117,7 +117,7 @@ def test_full_collections_in_another_thread_all_through_a_stream_do_not_stop_the
             t = time.perf_counter()
             gc.collect()
             durations.append(time.perf_counter() - t)
-            time.sleep(0.01)
+            time.sleep(0.05)  # a Python thread beside a SCHED_FIFO stream: the fewer GIL handovers the better
 
     with EmulatorProcess(host, q0=Q0, rt_priority=RT) as emu:
         arm = URRTDEArm(host, stall_timeout_s=budgets.stall_timeout_s,

@@ -1,17 +1,30 @@
 """bench servo streams the same samples through URRTDEArm, IsolatedURArm (the cells' path) and
-the SimulatedArm baseline to a loopback emulator in its own process, per scheduling class."""
+the SimulatedArm baseline to a loopback emulator in its own process, per scheduling class.
+
+The bench runs as users run it, in a process of its own: its URRTDEArm row is the client "in this
+process", and the test process is not a clean one (hundreds of tests' threads and objects before it;
+a Python thread of an earlier test holding the GIL stalled the SCHED_FIFO stream past its 20 ms
+watchdog, on CI and in a soak)."""
 
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 from harvest.arm.realtime import realtime_permitted
-from harvest.cli import main
+
+REPO = Path(__file__).resolve().parents[1]
 
 
-def test_bench_servo_streams_through_both_client_paths_in_each_scheduling_class(tmp_path, capsys):
+def test_bench_servo_streams_through_both_client_paths_in_each_scheduling_class(tmp_path):
     out = tmp_path / "servo.json"
-    assert main(["bench", "servo", "--duration", "1", "--host", "127.0.0.61", "--json", str(out)]) == 0
+    proc = subprocess.run([sys.executable, "-m", "harvest", "bench", "servo", "--duration", "1", "--host",
+                           "127.0.0.61", "--json", str(out)], cwd=REPO, env=dict(os.environ, PYTHONPATH=str(REPO)),
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
     report = json.loads(out.read_text())
     by_sched = report["figures"]["by_scheduling"]
     expected = {"normal"} | ({"SCHED_FIFO 20"} if realtime_permitted(20) else set())
@@ -27,5 +40,5 @@ def test_bench_servo_streams_through_both_client_paths_in_each_scheduling_class(
         assert r["urrtde_isolated"]["emulator_overruns"] >= 0
         assert (r["rt_priority"] is None) == (label == "normal")
         assert f"<= 0.5 % missed 2 ms deadlines through IsolatedURArm ({label})" in report["criteria"]
-    text = capsys.readouterr().out
+    text = proc.stdout
     assert "IsolatedURArm -> emulator" in text and "state gap ms" in text
