@@ -27,6 +27,15 @@ def _eventually(predicate, timeout_s: float = 0.5) -> bool:
     return eventually(predicate, timeout_s, poll_s=0.002)
 
 
+def _state_from_now(r, emulator) -> None:
+    """Wait until the receive interface holds a state package made no earlier than now, in controller
+    time. A call that blocks until the robot is there (or at rest) returns on the control interface's
+    package; the receive interface reads its own stream, a few packages behind under load (soak,
+    session 14: 0.004 rad/s read after stopJ returned, the last step of the deceleration)."""
+    now = emulator.status()["time"]
+    assert _eventually(lambda: r.getTimestamp() >= now, 2.0), f"no state package from t={now:.3f} s on"
+
+
 @pytest.fixture
 def emulator():
     emu = EmulatorProcess(_address(), unlock_delay_s=0.4, q0=Q0, rt_priority=RT).start()
@@ -94,23 +103,27 @@ def test_receive_control_and_io_interfaces(emulator):
         assert r.getRuntimeState() == 2
         target = [q + 0.2 for q in Q0]
         assert c.moveJ(target, 1.0, 2.0)
+        _state_from_now(r, emulator)
         np.testing.assert_allclose(r.getActualQ(), target, atol=1e-6)
         np.testing.assert_allclose(r.getActualTCPPose(), model.tcp_pose_ur(np.array(target)), atol=1e-6)
         pose = r.getActualTCPPose()
         goal = list(pose)
         goal[2] -= 0.05
         assert c.moveL(goal, 0.25, 1.2)
+        _state_from_now(r, emulator)
         np.testing.assert_allclose(r.getActualTCPPose()[:3], goal[:3], atol=1e-4)
 
         assert c.speedJ([0.2, 0, 0, 0, 0, 0], 2.0, 0.0)
         time.sleep(0.3)
         assert abs(r.getActualQd()[0] - 0.2) < 1e-6
         assert c.speedStop(5.0)
+        _state_from_now(r, emulator)
         assert max(abs(v) for v in r.getActualQd()) < 1e-9
         for stop in (c.stopJ, c.stopL):  # these return None in ur_rtde: check the robot instead
             assert c.speedJ([0.0, 0.3, 0, 0, 0, 0], 3.0, 0.0)
             assert _eventually(lambda: abs(r.getActualQd()[1] - 0.3) < 1e-6)
             stop(4.0, False)
+            _state_from_now(r, emulator)
             assert max(abs(v) for v in r.getActualQd()) < 1e-9
         assert c.servoStop(10.0)
 
