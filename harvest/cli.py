@@ -17,7 +17,7 @@ Exit codes (the same for every command; README "Exit codes"):
 4     hardware or connection: the arm (fault, protective or emergency stop, lost
       connection, an emulator that did not start) or the camera
 130   interrupted (Ctrl-C; the arm is stopped first; ``train`` saves a checkpoint first)
-143   ``train`` stopped by SIGTERM, after saving a checkpoint
+143   terminated (SIGTERM, as from ``kill``, systemd or docker: handled as Ctrl-C is)
 ====  ==========================================================================
 """
 
@@ -33,8 +33,10 @@ import textwrap
 
 from harvest import __version__
 from harvest_core.errors import HarvestError
+from harvest_core.signals import Terminated, sigterm_interrupts
 
 EXIT_OK, EXIT_BUG, EXIT_INPUT, EXIT_PARTIAL, EXIT_HARDWARE, EXIT_INTERRUPTED = 0, 1, 2, 3, 4, 130
+EXIT_TERMINATED = 143  # 128 + SIGTERM, as a shell reports a process that SIGTERM ended
 
 DESCRIPTION = """\
 Tomato-truss harvesting toolkit: see a peduncle node with an RGB-D camera, estimate its
@@ -67,10 +69,12 @@ def exit_code(exc: BaseException) -> int:
     from harvest_core.errors import ArmError
 
     if isinstance(exc, KeyboardInterrupt):
-        return EXIT_INTERRUPTED
+        return EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED
     outcome = getattr(exc, "outcome", None)  # harvest.cycle.CycleAborted
     if outcome is not None:
-        return EXIT_INTERRUPTED if str(getattr(outcome, "value", outcome)) == "interrupted" else EXIT_HARDWARE
+        if str(getattr(outcome, "value", outcome)) != "interrupted":
+            return EXIT_HARDWARE
+        return EXIT_TERMINATED if getattr(exc, "stopped_by", "") == "SIGTERM" else EXIT_INTERRUPTED
     if isinstance(exc, (ArmError, CameraError)):
         return EXIT_HARDWARE
     return EXIT_INPUT
@@ -98,7 +102,8 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_INPUT
     debug = args.debug or os.environ.get("HARVEST_DEBUG")
     try:
-        result = args.func(args)
+        with sigterm_interrupts():
+            result = args.func(args)
     except HarvestError as exc:
         if debug:
             raise
@@ -110,9 +115,9 @@ def main(argv: list[str] | None = None) -> int:
         print(wrap(f"error: {exc.filename}: {exc.strerror or exc} (check the path and its permissions)"),
               file=sys.stderr)
         return EXIT_INPUT
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return EXIT_INTERRUPTED
+    except KeyboardInterrupt as exc:
+        print("terminated (SIGTERM)" if isinstance(exc, Terminated) else "interrupted", file=sys.stderr)
+        return exit_code(exc)
     return int(result or 0)
 
 

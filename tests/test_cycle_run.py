@@ -1,4 +1,4 @@
-"""The harvest cycle on the SimulatedArm: a harvested node, arm faults mid-cycle, kill -9 and Ctrl-C.
+"""The harvest cycle on the SimulatedArm: a harvested node, arm faults mid-cycle, kill -9, Ctrl-C and SIGTERM.
 
 (How the cycle views, trusts and re-plans, end to end: test_cycle_run_views.py.)
 """
@@ -132,7 +132,9 @@ def _sigint_as_at_a_terminal() -> None:
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
-def test_ctrl_c_stops_the_arm_and_ends_the_run(tmp_path):
+@pytest.mark.parametrize(("sig", "code", "name"), [(signal.SIGINT, 130, "Ctrl-C"), (signal.SIGTERM, 143, "SIGTERM")],
+                         ids=["ctrl_c", "sigterm"])
+def test_ctrl_c_or_sigterm_stops_the_arm_and_ends_the_run(tmp_path, sig, code, name):
     log = tmp_path / "cycles.jsonl"
     env = dict(os.environ, PYTHONPATH=str(REPO))
     proc = subprocess.Popen([sys.executable, "-m", "harvest", "run", "--config", "sim", "--keypoints", "ground_truth",
@@ -141,18 +143,19 @@ def test_ctrl_c_stops_the_arm_and_ends_the_run(tmp_path):
                             preexec_fn=_sigint_as_at_a_terminal)  # however the suite itself was started
     try:
         _wait_for_records(proc, log, 2)  # run_start + 1 cycle
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(sig)
         out, _ = proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == 130, out.decode()
-    assert b"stopped by Ctrl-C: the arm was stopped" in out and b"Traceback" not in out
+    assert proc.returncode == code, out.decode()
+    assert f"stopped by {name}: the arm was stopped".encode() in out and b"Traceback" not in out
     contents = read_log(log)
     records = contents.records
     assert contents.damaged_lines == []
     assert records[-1]["kind"] == "run_end" and records[-1]["aborted"] == "interrupted"
-    # Ctrl-C lands inside a cycle (logged as interrupted) or, rarely, between two cycles
+    assert records[-1]["message"] == f"stopped by {name}: the arm was stopped"
+    # the signal lands inside a cycle (logged as interrupted) or, rarely, between two cycles
     assert records[-2]["kind"] == "cycle" and len(records) < 25 + 2
 
 

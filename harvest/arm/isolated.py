@@ -215,27 +215,27 @@ class IsolatedURArm(Arm):
                 self._conn.send(("call", name, args, kw))
             except OSError:
                 raise self._died(name) from None
-            interrupted = False
+            interrupted: KeyboardInterrupt | None = None  # (Ctrl-C, or SIGTERM: harvest_core.signals.Terminated)
             while True:
                 try:
-                    if interrupted and not self._conn.poll(INTERRUPT_GRACE_S):
+                    if interrupted is not None and not self._conn.poll(INTERRUPT_GRACE_S):
                         self._proc.kill()
                         raise self._died(name)
                     kind, value = self._conn.recv()
                     break
                 except EOFError:
                     raise self._died(name) from None
-                except KeyboardInterrupt:
+                except KeyboardInterrupt as exc:
                     # end the call in the child as a Ctrl-C would end it in-process, then re-raise here
-                    interrupted = True
+                    interrupted = exc
                     if self._alive():
                         self._proc.send_signal(signal.SIGUSR1)
             if kind == "err":
                 if isinstance(value, ConnectionLost):
                     self._link_lost = True
                 raise value
-            if interrupted:
-                raise KeyboardInterrupt
+            if interrupted is not None:
+                raise interrupted
             return value
 
     # ------------------------------------------------------------------ Arm

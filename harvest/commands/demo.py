@@ -27,7 +27,7 @@ output, every transition); --live [PORT] also serves it live on 127.0.0.1.
 
 Exit status: 0 every node harvested, 2 bad input (nothing moved, nothing written), 3 the run
 went to the end but some nodes were not harvested (listed at the end), 4 the arm, the emulator
-or the camera failed (the message says why), 130 Ctrl-C (the arm is stopped first).
+or the camera failed (the message says why), 130 Ctrl-C, 143 SIGTERM (the arm is stopped first).
 """
 
 
@@ -55,7 +55,7 @@ def run(args) -> int:
     from contextlib import nullcontext
 
     from harvest.cell import _resolve, build_cell, load_cell_config
-    from harvest.cli import EXIT_HARDWARE, EXIT_INTERRUPTED
+    from harvest.cli import exit_code
     from harvest.commands.common import OutputFolder, finish
     from harvest.commands.run import Progress, print_recording, recorded_cycle
     from harvest.cycle import CycleAborted, Outcome, summarize
@@ -93,7 +93,7 @@ def run(args) -> int:
                 results = cycle.run()
             except CycleAborted as exc:
                 results, aborted = cycle.results, str(exc)
-                code = EXIT_INTERRUPTED if exc.outcome.value == "interrupted" else EXIT_HARDWARE
+                code = exit_code(exc)  # (130 Ctrl-C, 143 SIGTERM, 4 an arm fault)
                 print(f"run aborted: {exc}")
         s = summarize(results)
         summary = {"cell": config.name, "arm": config.arm.kind, "keypoints": source, **s}

@@ -14,7 +14,7 @@ calibration file and the detector weights are loaded and one frame is captured (
 checked): a bad input stops here, before anything moves. Then one cycle per scan target:
 scan pose, capture, detect, 3D, base frame, plan, approach, cut, retreat, drop. A live line
 shows each node's state; every cycle is appended to the cycle log (--log) as one JSON line.
-Ctrl-C stops the arm (stop, then exit). Values that look like another unit (a joint list in
+Ctrl-C or SIGTERM stops the arm (stop, then exit). Values that look like another unit (a joint list in
 radians under _deg, a length in millimetres under _m) and scan, drop or home poses outside the
 workspace are refused before anything moves; --force accepts them.
 
@@ -24,7 +24,7 @@ output, every transition); --live [PORT] also serves it live on 127.0.0.1.
 
 Exit status: 0 every node harvested, 2 bad input (nothing moved), 3 the run went to the end
 but some nodes were not harvested (listed at the end), 4 the arm or the camera failed (the
-message says why), 130 Ctrl-C.
+message says why), 130 Ctrl-C, 143 SIGTERM (both after the arm was stopped).
 """
 
 
@@ -117,7 +117,7 @@ def print_recording(recording) -> None:
 def run(args) -> int:
     from contextlib import nullcontext
 
-    from harvest.cli import EXIT_HARDWARE, EXIT_INTERRUPTED
+    from harvest.cli import exit_code
     from harvest.commands.common import finish
     from harvest.cycle import CycleAborted, Outcome, summarize
     from harvest.cyclelog import CycleLog
@@ -137,7 +137,7 @@ def run(args) -> int:
             except CycleAborted as exc:
                 results = cycle.results
                 print(f"run aborted: {exc}")
-                code = EXIT_INTERRUPTED if exc.outcome.value == "interrupted" else EXIT_HARDWARE
+                code = exit_code(exc)  # (130 Ctrl-C, 143 SIGTERM, 4 an arm fault)
         s = summarize(results)
         print(f"{s['harvested']}/{s['cycles']} harvested; outcomes {s['outcomes']}; mean motion per harvested node "
               f"{s['mean_motion_s']:.2f} s; log {cell.log_path}")

@@ -35,9 +35,6 @@ Uses CUDA when present. Several GPUs: torchrun --nproc-per-node=N -m harvest.cli
 """
 
 
-EXIT_TERMINATED = 143  # 128 + SIGTERM, as a shell reports a process that SIGTERM ended
-
-
 def register(sub) -> None:
     p = sub.add_parser("train", help="train the peduncle-node keypoint detector", description=DESCRIPTION,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -66,7 +63,7 @@ def run(args) -> int:
 
     import torch
 
-    from harvest.cli import EXIT_INTERRUPTED
+    from harvest.cli import EXIT_INTERRUPTED, EXIT_TERMINATED
     from harvest.commands.common import OutputFolder
     from perception.detector.config import load_detector_config
     from perception.detector.train import CHECKPOINT, CONFIG, WEIGHTS, train

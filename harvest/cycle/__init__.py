@@ -33,7 +33,7 @@ Arm faults (protective stop, emergency stop, lost connection) stop the arm (``st
 where the controller still answers) and end the run with the reason; other arm errors
 during a motion (refused, timeout) stop the arm, back it out along the cut stroke and home
 (SAFE_RETREAT) and go on when the arm is ready again (after one reconnect), else end the
-run. Ctrl-C stops the arm and ends the run (INTERRUPTED). A view whose frame has no depth
+run. Ctrl-C (or SIGTERM) stops the arm and ends the run (INTERRUPTED). A view whose frame has no depth
 fails that view (the next one is tried); two scan views in a row without depth, and no capture
 with depth between, end the run (CAMERA_ERROR: the depth stream, not the view).
 

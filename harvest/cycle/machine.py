@@ -35,6 +35,7 @@ from harvest.cycle.records import CycleResult, View
 from harvest.cycle.retries import PlanAttempt, Retries, plan_on, plan_starts
 from harvest.cycle.view_policy import NextView, ViewSearch, camera_poses, scan_aim, view_options
 from harvest_core.errors import ArmError, HarvestError
+from harvest_core.signals import stop_name
 
 SCANS_WITHOUT_DEPTH = 2
 """scan views in a row without depth (and no capture with depth between) that end the run as a
@@ -60,12 +61,14 @@ class HarvestCycle:
         """where the arm goes after the current cycle's drop (the next scan pose, else home)"""
         self._scans_without_depth = 0
         """scan views in a row that delivered no depth (none with depth since)"""
+        self._stopped_by = ""
+        """what interrupted the run: "Ctrl-C" or "SIGTERM" (:func:`harvest_core.signals.stop_name`)"""
 
     # -------------------------------------------------------------- run
     def run(self, targets=None) -> list[CycleResult]:
         """Connect, move home, run one cycle per target, stop; returns the results.
 
-        Raises :class:`CycleAborted` when an arm fault or Ctrl-C ended the run (after the
+        Raises :class:`CycleAborted` when an arm fault, Ctrl-C or SIGTERM ended the run (after the
         arm was stopped and the log written)."""
         cell, motion = self.cell, self.motion
         targets = cell.targets if targets is None else targets
@@ -90,7 +93,7 @@ class HarvestCycle:
                 self._q_next = np.asarray(later[0], float) if later else cell.q_home
                 res = self.run_target(i, len(targets), target)
                 if res.outcome.ends_run:
-                    aborted = CycleAborted(res.message, res.outcome)
+                    aborted = CycleAborted(res.message, res.outcome, self._stopped_by)
                     break
                 if res.outcome == Outcome.ARM_ERROR and not motion.ready_again():
                     aborted = CycleAborted(f"{res.message}; the arm is not ready again after a reconnect: "
@@ -98,9 +101,10 @@ class HarvestCycle:
                     break
             else:
                 motion.stream_to("home", cell.q_home)
-        except KeyboardInterrupt:
+        except KeyboardInterrupt as exc:
             motion.stop_arm()
-            aborted = CycleAborted("stopped by Ctrl-C: the arm was stopped", Outcome.INTERRUPTED)
+            by = stop_name(exc)
+            aborted = CycleAborted(f"stopped by {by}: the arm was stopped", Outcome.INTERRUPTED, by)
         except ArmError as exc:  # outside a cycle (connect, the move home)
             motion.stop_arm()
             aborted = CycleAborted(f"arm error outside a cycle: {exc}", arm_outcome(exc))
@@ -140,10 +144,11 @@ class HarvestCycle:
                 # nothing was cut: the arm leaves the plant, tucked at home, before the trolley moves on
                 enter(State.SAFE_RETREAT, f"{outcome.value}: to home")
                 timings["retreat_motion_s"] = self.motion.stream_to("safe_retreat", self.cell.q_home)
-        except KeyboardInterrupt:
-            enter(State.STOPPED, "Ctrl-C")
+        except KeyboardInterrupt as exc:
+            self._stopped_by = stop_name(exc)
+            enter(State.STOPPED, self._stopped_by)
             self.motion.stop_arm()
-            outcome, message = Outcome.INTERRUPTED, "stopped by Ctrl-C: the arm was stopped"
+            outcome, message = Outcome.INTERRUPTED, f"stopped by {self._stopped_by}: the arm was stopped"
         except ArmError as exc:
             oc = arm_outcome(exc)
             during = ctx["state"].value

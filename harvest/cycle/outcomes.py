@@ -79,9 +79,11 @@ class ViewFailure(enum.StrEnum):
 class CycleAborted(HarvestError):
     """The run ended early: the arm faulted or the operator interrupted (the message says why)."""
 
-    def __init__(self, message: str, outcome: Outcome):
+    def __init__(self, message: str, outcome: Outcome, stopped_by: str = ""):
         super().__init__(message)
         self.outcome = outcome
+        self.stopped_by = stopped_by
+        """for INTERRUPTED: ``Ctrl-C`` or ``SIGTERM`` (:func:`harvest_core.signals.stop_name`)"""
 
 
 RETREAT_AFTER = (Outcome.NO_NODE, Outcome.NO_DEPTH, Outcome.LOW_QUALITY, Outcome.OUT_OF_REACH, Outcome.COLLISION,
