@@ -85,3 +85,26 @@ def test_a_velocity_mismatch_at_a_seam_is_caught_as_the_arm_would_see_it(robot):
     assert not report.acceleration_ok and "finite difference" in report.first_violation
     with pytest.raises(LimitViolationError):
         require_ok(report)
+
+
+@pytest.mark.parametrize("at", [0.3, 0.6, 0.85])
+def test_a_joint_move_checked_up_to_a_sample_finds_the_whole_checks_first_collision(robot, at):
+    """``segment_collisions(..., upto=k)`` (what the planner checks after a late probe collides)
+    reports the same first collision as the whole move's check when that lies before sample k,
+    and none where it lies after; ``where`` stays a fraction of the whole move."""
+    from harvest.planning.checks import segment_collisions
+
+    s = _seg(robot)
+    X = robot.fk(s.q[int(at * (len(s.q) - 1))])
+    checker = CollisionChecker(robot, (Sphere(tuple(X.translation), 0.02, "ball"),), 0.003)
+    whole = segment_collisions(s, checker)
+    assert not whole.ok and "ball" in whole.closest_pair
+    first = int(round(whole.where * (len(s.q) - 1)))
+    assert 0 < first < int(at * (len(s.q) - 1)) + 1
+    for upto in (first + 1, first + 7, len(s.q) - 1):
+        head = segment_collisions(s, checker, upto=min(upto, len(s.q) - 1))
+        assert (head.ok, head.message, head.where, head.closest_pair) == \
+            (False, whole.message, whole.where, whole.closest_pair)
+    assert segment_collisions(s, checker, upto=first - 1).ok
+    with pytest.raises(ValueError, match="from its start"):
+        segment_collisions(s, checker, from_end=True, upto=first)

@@ -97,15 +97,29 @@ def _same_plans(fast, plain, robot, seed: int, nodes: int, failure) -> list:
     return plans
 
 
-def test_approach_probes_change_no_decision(robot):
+def test_approach_probes_change_no_decision(robot, monkeypatch):
     """The cheap rejection (probing approach and drop moves before their complete check) gives the same plans
     and the same failures as the complete checks alone, over random nodes (these include nodes
-    where approaches collide and later cut poses or the stopping approach are used)."""
+    where approaches collide and later cut poses or the stopping approach are used, and
+    approaches whose late probe collided with the first collision before half-way and after)."""
+    import harvest.planning.plan as plan_module
+
+    heads = []  # (ok,) of each first-half check after a late probe collided
+
+    def segment_collisions(seg, checker, *args, upto=None, **kwargs):
+        got = real(seg, checker, *args, upto=upto, **kwargs)
+        if upto is not None:
+            heads.append(got.ok)
+        return got
+
+    real = plan_module.segment_collisions
+    monkeypatch.setattr(plan_module, "segment_collisions", segment_collisions)
     fast, plain = Planner(robot), Planner(robot)
     plain.probe_joint_moves = False
-    plans = _same_plans(fast, plain, robot, seed=0, nodes=120, failure=lambda exc: type(exc).__name__)
+    plans = _same_plans(fast, plain, robot, seed=6, nodes=120, failure=lambda exc: type(exc).__name__)
     retried = sum(p.timings_ms["candidates"] > 1 or p.through_speed_m_s == 0 for _, p in plans)
     assert retried >= 3  # the fallbacks the probes shortcut were exercised
+    assert True in heads and False in heads  # both outcomes of the first-half check (seed 6: nodes 62, 78)
 
 
 def test_configuration_motion_bound_changes_no_plan(robot):

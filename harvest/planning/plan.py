@@ -22,9 +22,10 @@ overshoot) is rebuilt stopping there; if that fails too, the next-best cut pose 
 backwards (same IK knots, same swept volume).
 
 Cheap rejections come first: before the complete collision check of an approach (or of a
-stopping drop move) a few samples are measured where a collision is likely (half-way; where
-the previous attempt collided). A colliding sample fails the complete check too, and it is
-only used where it leads to the same decision; free probes leave the complete check to
+stopping drop move) a few samples are measured where a collision is likely (half-way, then
+60-80 % of the way; where the previous attempt collided). A colliding sample fails the
+complete check too, and it is only used where it leads to the same decision (past half-way,
+with the first half then checked completely); free probes leave the complete check to
 decide (``Planner.probe_joint_moves = False`` turns them off; the test compares both).
 
 Scene: the main stem as two cylinders from N, one along N->U and one along N->D (the stem
@@ -40,14 +41,15 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from harvest.planning.attempts import last_before_half, late_probes, longer_stroke_may_help, probes_near
 from harvest.planning.checks import check_trajectory, require_ok, seam_violation, segment_collisions, segment_limits_ok
 from harvest.planning.cut_geometry import NodeKeypoints
 from harvest.planning.cut_search import CutPose, CutSettings
 from harvest.planning.cutpose import _failure, iter_cut_poses, with_stroke
 from harvest.planning.cycle_plan import CyclePlan, concatenate
-from harvest.planning.errors import CollisionError, JointLimitError, OutOfReachError, TrajectoryError
+from harvest.planning.errors import CollisionError, OutOfReachError, TrajectoryError
 from harvest.planning.ik import IKSolver
-from harvest.planning.trajectory import Segment, hold, joint_move, line_move, line_path, reversed_path
+from harvest.planning.trajectory import hold, joint_move, line_move, line_path, reversed_path
 from harvest.planning.verdicts import Blocker, Check, CheckFailure, pair_blocker
 from harvest.planning.workspace import SCAN_DEG, drop_candidates, drop_configuration, scan_configuration, synthetic_node
 from harvest.robot import RobotModel
@@ -185,7 +187,7 @@ class Planner:
             plan = None
             for k, variant in enumerate(self._stroke_variants(cut)):
                 if attempts >= s.max_trajectory_attempts or (k > 0 and (attempt >= s.longer_stroke_candidates
-                                                                        or not _longer_stroke_may_help(last))):
+                                                                        or not longer_stroke_may_help(last))):
                     break  # (the longer stroke helps a joint move that sweeps through the plant, not a stroke)
                 attempts += 1
                 try:
@@ -246,27 +248,41 @@ class Planner:
         stats = {"checks": 0, "clearance": np.inf, "pair": "", "where": -1.0}
         swept_cache: dict = {}
 
-        def accept(seg, from_end: bool = False, probes: tuple = ()) -> CheckFailure | None:
+        def probe(seg, k: int) -> CheckFailure | None:
+            """The failure at sample ``k`` when it is closer than the clearance, else None."""
+            d, pair = checker.min_distance(seg.q[k])
+            stats["checks"] += checker.query_classes
+            if d >= checker.min_clearance:
+                return None
+            stats["where"] = k / max(len(seg.q) - 1, 1)
+            return CheckFailure(Check.COLLISION, f"{seg.name} sample {k} (t={seg.t[k]:.3f} s into it): {pair} closer "
+                                f"than {checker.min_clearance * 1e3:.1f} mm", pair_blocker(pair), (seg.name,))
+
+        def accept(seg, from_end: bool = False, probes: tuple = (), late: tuple = ()) -> CheckFailure | None:
             """None when the segment passes every check, else the failure.
 
             ``probes``: sample indices measured first, a cheap rejection before the complete
             check: a sample closer than the clearance fails the complete check too
-            (conservative advancement cannot certify past it, so its first collision is at or
-            before that sample). Only rejections are taken from them; when they are free the
-            complete check decides as without them."""
+            (conservative advancement cannot certify past it). When they are free the complete
+            check decides. ``late``: indices past half-way probed next; after a colliding one
+            the first half is checked completely, so ``stats["where"]`` is on the same side of
+            half-way as the complete check's (the caller decides by it)."""
             t_c = time.perf_counter()
             try:
                 if not segment_limits_ok(seg, lim):
                     return CheckFailure(Check.LIMIT, f"{seg.name} breaks a joint limit", Blocker.JOINT_LIMIT,
                                         (seg.name,))
                 for k in probes:
-                    d, pair = checker.min_distance(seg.q[k])
-                    stats["checks"] += checker.query_classes
-                    if d < checker.min_clearance:
-                        stats["where"] = k / max(len(seg.q) - 1, 1)
-                        return CheckFailure(Check.COLLISION, f"{seg.name} sample {k} (t={seg.t[k]:.3f} s into it): "
-                                            f"{pair} closer than {checker.min_clearance * 1e3:.1f} mm",
-                                            pair_blocker(pair), (seg.name,))
+                    if failed := probe(seg, k):
+                        return failed
+                for k in late:
+                    if failed := probe(seg, k):
+                        head = segment_collisions(seg, checker, upto=last_before_half(len(seg.q)) + 1)
+                        stats["checks"] += head.checks
+                        if head.ok:
+                            return failed  # (the first collision is past half-way, at or before sample k)
+                        stats["where"] = head.where  # the complete check's first collision
+                        return CheckFailure(Check.COLLISION, head.message, head.blocker, (seg.name,))
                 sc = segment_collisions(seg, checker, from_end, swept_cache)
                 stats["where"] = sc.where
                 stats["checks"] += sc.checks
@@ -305,18 +321,19 @@ class Planner:
             # Cheap rejection first: approaches that collide mostly do so mid-way or later,
             # and the complete check walks up to the collision (~100-300 queries). With a
             # later attempt to come only where the collision is matters (before half-way: stop
-            # trying), so probe the last sample before half-way. On the last attempt any
-            # colliding sample decides, so probe the samples nearest (in joint space) to where
-            # the previous approach collided (the same obstacle, most often). Free probes
-            # leave the complete check to decide.
+            # trying): probe the last sample before half-way, then late ones. On the last
+            # attempt any colliding sample decides: probe nearest (in joint space) to where the
+            # previous approach collided (the same obstacle, most often), and the late ones.
             n_q = len(approach.q)
+            late = late_probes(n_q) if self.probe_joint_moves else ()
             if n_q < 3 or not self.probe_joint_moves:
                 probes = ()
-            elif attempt < len(speeds) - 1 or hit is None:
-                probes = ((n_q - 2) // 2,)
-            else:
-                probes = _probes_near(approach, hit)
-            reason = accept(approach, probes=probes)
+            elif attempt < len(speeds) - 1:
+                probes = (last_before_half(n_q),)
+            else:  # (the last attempt: any colliding sample decides)
+                probes = (probes_near(approach, hit) if hit is not None else (last_before_half(n_q),)) + late
+                late = ()
+            reason = accept(approach, probes=probes, late=late)
             if reason:
                 k = int(round(stats["where"] * (n_q - 1)))  # the collision is at or just after sample k
                 hit = approach.q[min(k + 1, n_q - 1)] if stats["where"] >= 0 else None
@@ -348,6 +365,7 @@ class Planner:
         t_d = time.perf_counter()
         drops = self.drop_candidates(ret_line.q[-1], q_drop, q_next)
         timings["drop_ms"] = timings.get("drop_ms", 0.0) + (time.perf_counter() - t_d) * 1e3
+        retreats: dict = {}  # through speed -> (the retreat stroke, its failure): the same for every drop
         for q_d in drops:
             hit = None  # the configuration where the last drop move tried collided
             for attempt, v in enumerate(speeds):
@@ -355,8 +373,10 @@ class Planner:
                 if np.any(np.abs(v_ret) > lim.velocity):
                     reason = _THROUGH_SPEED
                     continue
-                retreat = build(line_move, "retreat", ret_line, lim, s.dt, s_dot1=v, **stroke)
-                reason = accept(retreat) if retreat is not None else stats["build_error"]
+                if v not in retreats:
+                    retreat = build(line_move, "retreat", ret_line, lim, s.dt, s_dot1=v, **stroke)
+                    retreats[v] = retreat, accept(retreat) if retreat is not None else stats["build_error"]
+                retreat, reason = retreats[v]
                 if reason:
                     continue
                 drop = build(joint_move, "drop", ret_line.q[-1], q_d, lim, s.dt, v0=v_ret)
@@ -366,7 +386,7 @@ class Planner:
                 # as for the approach: on the last attempt any colliding sample decides, so probe
                 # around where the previous drop move collided first
                 last = attempt == len(speeds) - 1
-                probes = _probes_near(drop, hit) if last and hit is not None and self.probe_joint_moves else ()
+                probes = probes_near(drop, hit) if last and hit is not None and self.probe_joint_moves else ()
                 reason = accept(drop, probes=probes) or seam_violation(retreat, drop, lim, s.dt)
                 if reason and stats["where"] >= 0:
                     hit = drop.q[min(int(round(stats["where"] * (len(drop.q) - 1))) + 1, len(drop.q) - 1)]
@@ -387,32 +407,5 @@ class Planner:
         return CyclePlan(node, cut, segments, t, q, qd, qdd, report, through_in, dict(timings))
 
 
-PROBE_SPREAD = 6
-"""a stopping approach is probed at every second sample within this many samples of the one
-nearest to where the through-speed approach collided (the collisions there are often grazing:
-a few samples long, and shifted a little by the other timing)"""
-
-
-def _probes_near(seg: Segment, q_hit: np.ndarray) -> tuple:
-    """Every second sample index within PROBE_SPREAD of the sample of ``seg`` nearest (in joint
-    space) to ``q_hit``."""
-    near = int(np.argmin(np.abs(seg.q - q_hit).sum(axis=1)))
-    return tuple(range(max(near - PROBE_SPREAD, 0), min(near + PROBE_SPREAD, len(seg.q) - 1) + 1, 2))
-
-
 _THROUGH_SPEED = CheckFailure(Check.LIMIT, "through speed over the joint limits", Blocker.JOINT_LIMIT)
 """the joint speeds a stroke's through speed needs at pre-cut or retreat exceed the limits"""
-
-
-def _longer_stroke_may_help(failure: CheckFailure | None) -> bool:
-    """Whether the same cut with the full stroke (a via pose on the approach axis) may plan after
-    ``failure``: where a joint move (approach, drop) failed a check on its samples, or at its seam
-    with a stroke; or where IK along the stroke found no solution within reach, within the joint
-    limits or free, or a joint jump (not a singular or unverified IK solution)."""
-    if failure is None:
-        return False
-    if failure.check is Check.STROKE_JUMP:
-        return True
-    if failure.check is Check.STROKE_IK:
-        return isinstance(failure.raised, (OutOfReachError, JointLimitError, CollisionError))
-    return bool({"approach", "drop"} & set(failure.segments))
