@@ -224,7 +224,7 @@ def make_keypoint_source(section: KeypointSection, base: Path):
                            "the working folder): train them (`harvest train`), pass --weights PATH, or use "
                            "keypoints.source ground_truth in the simulator")
     cfg = _resolve(section.detector_config, base) if section.detector_config else None
-    return DetectorKeypoints(Detector.load(path, cfg, device="cpu"), section.min_score)
+    return DetectorKeypoints(Detector.load(path, cfg, device="cpu"), section.min_score, section.confirm_below_score)
 
 
 def make_arm(section: ArmSection):

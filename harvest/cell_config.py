@@ -13,7 +13,7 @@ Sections::
     arm:         kind simulated | ur_rtde (+ model, host, start_emulator, realtime)
     calibration: file (a hand-eye result file of ``harvest calibrate solve``)
     keypoints:   source detector | ground_truth (oracle: the simulated camera's truth),
-                 weights, detector_config, min_score
+                 weights, detector_config, min_score, confirm_below_score
     perception:  method paper | improved, max_residual_mm, min_points, viewpoints,
                  second_view, view_distance_m, view_offset_deg
     planning:    robot, cutter, speed_fraction, floor_z_m, cut_distance_mm, drop_deg
@@ -95,6 +95,20 @@ class KeypointSection(ConfigModel):
     detector_config: str | None = None
     min_score: float = Field(0.5, ge=0.0, le=1.0)
     """detections below this confidence ask for a second view"""
+    confirm_below_score: float | None = Field(None, ge=0.0, le=1.0)
+    """a trusted view whose detection scored below this is cut on only when another trusted
+    view agrees with it (``perception.confirm_tolerance_mm`` / ``confirm_angle_deg``), or a
+    view at or above it replaces it: the detector's less confident estimates that pass every
+    trust rule are where its cuts out of tolerance come from. null: one trusted view suffices
+    (the detector source only; the scale is the detector's own)"""
+
+    @model_validator(mode="after")
+    def _confirm_above_min(self) -> KeypointSection:
+        if self.confirm_below_score is not None and self.confirm_below_score <= self.min_score:
+            raise ValueError(f"keypoints.confirm_below_score ({self.confirm_below_score}) must be above "
+                             f"keypoints.min_score ({self.min_score}): below min_score a view is not trusted at all; "
+                             "raise it, or set it to null to cut on one trusted view")
+        return self
 
 
 class PerceptionSection(ConfigModel):

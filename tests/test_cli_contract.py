@@ -71,6 +71,12 @@ def test_a_negative_drop_window_is_refused(tmp_path, capsys):
     assert "drop_window_mm must be 3 half-sizes between 0 and 500 mm" in err and "[100.0, -5.0, 50.0]" in err
 
 
+def test_a_confirm_score_at_or_below_the_min_score_is_refused(tmp_path, capsys):
+    assert main(["run", "--config", str(_cell(tmp_path, **{"keypoints.confirm_below_score": 0.4}))]) == EXIT_INPUT
+    _, err = _err(capsys)
+    assert "keypoints.confirm_below_score (0.4) must be above keypoints.min_score (0.5)" in err
+
+
 def test_a_floor_600_m_down_is_refused(tmp_path, capsys):
     assert main(["run", "--config", str(_cell(tmp_path, **{"planning.floor_z_m": -600}))]) == EXIT_INPUT
     _, err = _err(capsys)

@@ -159,3 +159,45 @@ def test_another_view_is_placed_around_a_trusted_estimate_or_an_untrusted_one_mo
     assert placed_node(v, centre) is v.points_B
     v.points_B = None
     assert np.allclose(placed_node(v, centre)["N"], centre)  # no estimate: a nominal node there
+
+
+def _scored(score, N_B=N, ok=True):
+    from harvest.cycle.keypoints import Candidate
+
+    v = _view(ok=ok, N_B=N_B)
+    v.chosen = Candidate(np.zeros((4, 2)), np.zeros(4), score, "detector")
+    return v
+
+
+def test_a_doubtful_trusted_estimate_is_cut_on_only_when_confirmed_or_replaced_by_a_confident_one():
+    """keypoints.confirm_below_score: a trusted view scored below it leaves the search
+    unconfirmed; a second doubtful view that disagrees does not confirm it, one that agrees
+    does; a confident view that agrees is cut on instead, and one that disagrees replaces it.
+    Without the threshold a trusted view stands, and perception.confirm_view still asks for
+    agreement whatever the score."""
+    low = _scored(0.6)
+    search = ViewSearch(low, None, confirmed=True, confirm_below=0.85)
+    assert search.best is low and not search.confirmed
+    search.record(_scored(0.7, N + [0.05, 0.0, 0.0]), PC)  # doubtful too, 50 mm away
+    assert search.best is low and not search.confirmed
+    sure = _scored(0.95, N + [0.004, 0.0, 0.0])
+    search.record(sure, PC)
+    assert search.confirmed and search.best is sure
+
+    search = ViewSearch(_scored(0.6), None, confirmed=True, confirm_below=0.85)
+    elsewhere = _scored(0.95, N + [0.05, 0.0, 0.0])
+    search.record(elsewhere, PC)
+    assert search.confirmed and search.best is elsewhere
+
+    untrusted = _view(ok=False)
+    search = ViewSearch(untrusted, None, confirmed=True, confirm_below=0.85)
+    first = _scored(0.6)
+    search.record(first, PC)
+    assert search.best is first and not search.confirmed
+    search.record(_scored(0.7, N + [0.004, 0.0, 0.0]), PC)  # two doubtful views that agree
+    assert search.confirmed and search.best is first
+
+    assert ViewSearch(_scored(0.6), None, confirmed=True).confirmed  # no threshold: one trusted view stands
+    strict = ViewSearch(_scored(0.6), None, confirmed=False, confirm_below=0.85)
+    strict.record(_scored(0.95, N + [0.05, 0.0, 0.0]), PerceptionSection(confirm_view=True))
+    assert not strict.confirmed  # confirm_view: agreement, whatever the score

@@ -17,6 +17,9 @@ keypoints:
   source: detector          # or ground_truth (the scene's truth: an oracle for benchmarks and tests)
   weights: models/detector_light.pt  # the shipped light model; a run folder works too; local files only
   min_score: 0.5
+  confirm_below_score: 0.85  # a trusted view scored below this is cut on once another view agrees (or a confident
+                             # one replaces it): 8 of the 9 cuts out of tolerance on rows 100-111 and 200-211 came
+                             # from views scored 0.50-0.84; 47 of the 531 good cuts were scored so low
 perception:
   method: improved
   max_residual_mm: 4.0

@@ -68,6 +68,7 @@ class AnnotationKeypoints:
 
     name = "annotations"
     min_score = 0.0
+    confirm_below_score = None
 
     def __init__(self):
         self.nodes = ()

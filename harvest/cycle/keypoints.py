@@ -38,16 +38,19 @@ class DetectorKeypoints:
 
     name = "detector"
 
-    def __init__(self, detector, min_score: float = 0.5):
+    def __init__(self, detector, min_score: float = 0.5, confirm_below_score: float | None = None):
         self.detector = detector
         self.min_score = min_score
+        self.confirm_below_score = confirm_below_score
+        """a trusted view scored below this needs another that agrees (``keypoints.confirm_below_score``)"""
         self.depth_range_m = detector.config.inference.depth_range_m
 
     def describe(self) -> dict:
         """What produces the detections, for the log: weights file, configuration, inference settings."""
         cfg = self.detector.config
         return {"source": self.name, "weights": self.detector.source, "config": cfg.name,
-                "inference": cfg.inference.model_dump(mode="json"), "min_score": self.min_score}
+                "inference": cfg.inference.model_dump(mode="json"), "min_score": self.min_score,
+                "confirm_below_score": self.confirm_below_score}
 
     def find(self, frame, camera) -> list[Candidate]:
         dets = self.detector.detect(frame.color, keep="all", score_threshold=0.05)
@@ -59,6 +62,7 @@ class GroundTruthKeypoints:
 
     name = "ground_truth"
     min_score = 0.0
+    confirm_below_score = None
 
     def find(self, frame, camera) -> list[Candidate]:
         cam = getattr(camera, "camera", camera)  # unwrap a RecordingCamera

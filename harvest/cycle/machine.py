@@ -226,7 +226,8 @@ class HarvestCycle:
         # against the previous view's estimate: a wrong first estimate must not lead the
         # second views, step by step, away from the node
         search = ViewSearch(view, scan_aim(view, pcfg.view_distance_m) if self._scan_aimed() else None,
-                            confirmed=not pcfg.confirm_view)
+                            confirmed=not pcfg.confirm_view,
+                            confirm_below=getattr(cell.keypoints, "confirm_below_score", None))
         if cell.calibration.mounting != "eye_in_hand":
             search.options = []
             if not view.quality_ok:
@@ -240,7 +241,9 @@ class HarvestCycle:
         if best.quality_ok and not search.confirmed:
             what = (f"{len(search.trusted)} trusted views disagree" if len(search.trusted) > 1
                     else "no second view confirmed it" + (f" ({', '.join(search.skipped)})" if search.skipped else ""))
-            return Outcome.LOW_QUALITY, f"perception.confirm_view: {what}"
+            rule = "perception.confirm_view" if pcfg.confirm_view else (
+                f"keypoints.confirm_below_score: confidence {best.chosen.score:.2f} < {search.confirm_below:.2f}")
+            return Outcome.LOW_QUALITY, f"{rule}: {what}"
         if best.points_B is None:
             return view_failure_outcome(best.failure), best.error or "no node"
         if not best.quality_ok:

@@ -77,10 +77,20 @@ class ViewSearch:
     skipped: list = field(default_factory=list)
     squared: bool = False
     """a square-on view (:func:`square_on_yaw`) was chosen"""
+    confirm_below: float | None = None
+    """a trusted estimate whose detection scored below this is confirmed only by another trusted
+    view that agrees with it, or replaced by a trusted one at or above it
+    (``keypoints.confirm_below_score``; None: every trusted estimate stands)"""
 
     def __post_init__(self):
         if self.best.quality_ok:
             self.trusted.append(self.best)
+            if self._doubtful(self.best):
+                self.confirmed = False
+
+    def _doubtful(self, view) -> bool:
+        """A trusted view's detection scored below ``confirm_below``."""
+        return self.confirm_below is not None and view.chosen is not None and view.chosen.score < self.confirm_below
 
     def next_view(self, views: list, pc) -> NextView:
         """Take the next option (``options`` must not be empty): the square-on view first when
@@ -104,15 +114,22 @@ class ViewSearch:
     def record(self, view, pc) -> None:
         """Take in a new ``view``: a trusted one joins the trusted views (confirming the
         estimate when it agrees with one of them, and becoming the best when the best was not
-        trusted); an untrusted one becomes the best when it ranks above an untrusted best."""
+        trusted, or was an unconfirmed doubtful one and this one is not doubtful); an untrusted
+        one becomes the best when it ranks above an untrusted best."""
         best = self.best
         if view.quality_ok:
             pair = next((t for t in self.trusted if views_agree(t, view, pc)), None)
             self.trusted.append(view)
             if pair is not None:
-                self.best, self.confirmed = pair, True
+                # (a doubtful estimate confirmed by a confident one: the confident one is cut on)
+                self.best = view if self._doubtful(pair) and not self._doubtful(view) else pair
+                self.confirmed = True
             elif not best.quality_ok:
                 self.best = view
+                if self._doubtful(view):
+                    self.confirmed = False
+            elif not self.confirmed and self._doubtful(best) and not self._doubtful(view) and not pc.confirm_view:
+                self.best, self.confirmed = view, True  # a confident trusted view needs no confirmation
         elif view.points_B is not None and not best.quality_ok and rank(view) < rank(best):
             self.best = view
 
