@@ -230,7 +230,7 @@ class HarvestCycle:
                             confirm_below=getattr(cell.keypoints, "confirm_below_score", None))
         if cell.calibration.mounting != "eye_in_hand":
             search.options = []
-            if not view.quality_ok:
+            if not view.quality_ok or not search.confirmed:
                 search.skipped.append("none (a fixed camera has one view)")
         # more views while the estimate is not trusted (or not confirmed)
         self._search_views(search, target, views, enter, timings,

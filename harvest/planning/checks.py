@@ -138,17 +138,16 @@ def segment_collisions(seg, checker, from_end: bool = False, swept_cache: dict |
     ``from_end``: advance from the last sample backwards (same result; finds a collision near
     the end, e.g. close to the plant, with fewer queries). ``swept_cache``: a dict reused
     across segments of one plan, so a stroke travelled back (the retreat) is not re-swept.
-    ``upto`` (joint moves, from the start only): check the path from sample 0 to sample ``upto``
-    alone. A collision the whole segment's check reports at a sample before ``upto`` (the
-    first colliding point lies between that sample and the next) is reported alike; the
-    whole check's first collision at ``upto`` or later shows as one at ``upto`` or none.
-    ``where`` stays a fraction of the whole segment."""
+    ``upto`` (joint moves, from the start only): check the path up to sample ``upto`` alone
+    (``check_path(..., stop=upto)``: the same bounds and queries as the whole check up to
+    there): a collision it reports is the whole check's first one; one the whole check reports
+    at ``upto`` or later shows as none."""
     if upto is not None and (from_end or seg.kind != "joint"):
         raise ValueError("upto checks a joint move from its start only")
     if seg.kind == "hold":
         path = checker.check_path(seg.q[:1])
     elif upto is not None:
-        path = checker.check_path(seg.q[:upto + 1])
+        path = checker.check_path(seg.q, stop=upto)
     else:
         path = checker.check_path(seg.q[::-1] if from_end else seg.q, skip_tool=seg.line is not None)
     clearance, pair, checks = path.min_distance_m, path.closest_pair, path.checks

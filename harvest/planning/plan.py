@@ -26,7 +26,9 @@ stopping drop move) a few samples are measured where a collision is likely (half
 60-80 % of the way; where the previous attempt collided). A colliding sample fails the
 complete check too, and it is only used where it leads to the same decision (past half-way,
 with the first half then checked completely); free probes leave the complete check to
-decide (``Planner.probe_joint_moves = False`` turns them off; the test compares both).
+decide (``Planner.probe_joint_moves = False`` turns them off; the test compares both). A
+probe's failure names the probed sample's pair, which may differ from the complete check's
+first collision: the same decision, another blocker named.
 
 Scene: the main stem as two cylinders from N, one along N->U and one along N->D (the stem
 bends at every truss node, so one straight line through U and D would lie inside the stem's
@@ -268,6 +270,7 @@ class Planner:
             the first half is checked completely, so ``stats["where"]`` is on the same side of
             half-way as the complete check's (the caller decides by it)."""
             t_c = time.perf_counter()
+            stats["where"] = -1.0  # (a limit failure has no place; a cached retreat leaves the last drop's)
             try:
                 if not segment_limits_ok(seg, lim):
                     return CheckFailure(Check.LIMIT, f"{seg.name} breaks a joint limit", Blocker.JOINT_LIMIT,

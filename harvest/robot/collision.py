@@ -201,7 +201,8 @@ class CollisionChecker(MotionBounds, ToolClearance):
     def is_free(self, q) -> bool:
         return self.min_distance(q)[0] >= self.min_clearance
 
-    def check_path(self, qs: np.ndarray, tool_steps: np.ndarray | None = None, skip_tool: bool = False) -> PathCheck:
+    def check_path(self, qs: np.ndarray, tool_steps: np.ndarray | None = None, skip_tool: bool = False,
+                   stop: int | None = None) -> PathCheck:
         """Check a densely sampled joint path (n, dof) by conservative advancement (see the
         module docstring). Returns where it first comes closer than ``min_clearance``.
 
@@ -212,6 +213,10 @@ class CollisionChecker(MotionBounds, ToolClearance):
         ``skip_tool``: leave the cutter/wrist-3 vs obstacle pairs out of the advancement (the
         caller covers them otherwise, e.g. with :meth:`swept_tool_clearance` on a straight
         stroke); they are still measured at every checked sample.
+        ``stop``: end once the path up to sample ``stop`` is certified free (ok), the bounds and
+        queries before that being exactly those of the whole path's check: a collision it reports
+        is the whole check's first one, and one the whole check reports at ``stop`` or later
+        shows as none.
         """
         qs = np.asarray(qs, dtype=float)
         if len(qs) == 0 or not self.pair_names:
@@ -302,6 +307,8 @@ class CollisionChecker(MotionBounds, ToolClearance):
                     j = i + 1
                 certified[c] = j
             low = min(certified)
+            if stop is not None and low >= stop:
+                return PathCheck(True, -1, checks, best, self._pair_name(*best_at) if best_at else "")
             if low >= last and i == last:
                 return PathCheck(True, -1, checks, best, self._pair_name(*best_at) if best_at else "")
             i = min(max(low, i + 1), last)
