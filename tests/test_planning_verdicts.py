@@ -10,6 +10,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from harvest.planning.attempts import longer_stroke_may_help
 from harvest.planning.checks import require_ok, seam_violation, segment_collisions
 from harvest.planning.cut_geometry import NodeKeypoints
 from harvest.planning.cutpose import generate_cut_pose, iter_cut_poses
@@ -22,7 +23,7 @@ from harvest.planning.errors import (
     SingularityError,
     TrajectoryError,
 )
-from harvest.planning.plan import Planner, PlanSettings, _longer_stroke_may_help
+from harvest.planning.plan import Planner, PlanSettings
 from harvest.planning.trajectory import joint_move, line_move, line_path
 from harvest.planning.verdicts import (
     Blocker,
@@ -143,15 +144,15 @@ def test_the_cycles_failed_checks_make_typed_errors(robot):
         exc = failure.error()
         assert type(exc) is cls and str(exc) == message
         assert (exc.blocker, exc.cause) == (failure.blocker, failure.check)
-    assert _longer_stroke_may_help(cases[1][0]) and not _longer_stroke_may_help(cases[2][0])
-    assert not _longer_stroke_may_help(cases[0][0]) and not _longer_stroke_may_help(None)
+    assert longer_stroke_may_help(cases[1][0]) and not longer_stroke_may_help(cases[2][0])
+    assert not longer_stroke_may_help(cases[0][0]) and not longer_stroke_may_help(None)
     # IK along a stroke: re-raised as it is; no solution within reach or a joint jump may be helped
     unreached = OutOfReachError("pose out of reach", blocker=Blocker.REACH)
-    assert CheckFailure.of_error(unreached).error() is unreached and _longer_stroke_may_help(CheckFailure.of_error(unreached))
+    assert CheckFailure.of_error(unreached).error() is unreached and longer_stroke_may_help(CheckFailure.of_error(unreached))
     jump = SingularityError("a joint jump", blocker=Blocker.REACH, cause=Check.STROKE_JUMP)
-    assert _longer_stroke_may_help(CheckFailure.of_error(jump))
-    assert not _longer_stroke_may_help(CheckFailure.of_error(SingularityError("singular", blocker=Blocker.REACH)))
-    assert not _longer_stroke_may_help(CheckFailure.of_error(IKConvergenceError("no IK verified")))
+    assert longer_stroke_may_help(CheckFailure.of_error(jump))
+    assert not longer_stroke_may_help(CheckFailure.of_error(SingularityError("singular", blocker=Blocker.REACH)))
+    assert not longer_stroke_may_help(CheckFailure.of_error(IKConvergenceError("no IK verified")))
     # a seam entered at the wrong speed: a limit of both segments
     lim = robot.joint_limits
     q0 = scan_configuration(robot)
@@ -160,7 +161,7 @@ def test_the_cycles_failed_checks_make_typed_errors(robot):
     b = joint_move("cut", a.q[-1], a.q[-1] + 0.6, lim, 0.002, v0=v * 0.9)
     seam = seam_violation(a, b, lim, 0.002)
     assert (seam.check, seam.blocker, seam.segments) == (Check.LIMIT, Blocker.JOINT_LIMIT, ("approach", "cut"))
-    assert _longer_stroke_may_help(seam)
+    assert longer_stroke_may_help(seam)
 
 
 def test_segment_collisions_and_the_whole_check_name_the_obstacle(robot):
