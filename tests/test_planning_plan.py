@@ -72,10 +72,10 @@ def test_every_sample_within_limits(robot, seed, speed):
     assert plan.report.min_clearance_m >= planner.checker.min_clearance
 
 
-def _same_plans(fast, plain, robot, seed: int, nodes: int, failure) -> list:
+def _same_plans(fast, plain, robot, seed: int, nodes: int, failure, q_next=None) -> list:
     """Plan random nodes with both planners and assert they agree: the same cut rotation,
-    through speed and joint samples, or the same ``failure(exc)``. Returns the (fast, plain)
-    pairs of plans."""
+    through speed, joint samples and reported clearance, or the same ``failure(exc)``. Returns
+    the (fast, plain) pairs of plans."""
     rng = np.random.default_rng(seed)
     q0, q1 = scan_configuration(robot), drop_configuration(robot)
     plans = []
@@ -84,7 +84,7 @@ def _same_plans(fast, plain, robot, seed: int, nodes: int, failure) -> list:
         outcomes = []
         for planner in (fast, plain):
             try:
-                outcomes.append(planner.plan(node, q0, q1))
+                outcomes.append(planner.plan(node, q0, q1, q_next))
             except PlanningError as exc:
                 outcomes.append(failure(exc))
         a, b = outcomes
@@ -93,6 +93,7 @@ def _same_plans(fast, plain, robot, seed: int, nodes: int, failure) -> list:
             continue
         assert (a.cut_pose.rotation_deg, a.through_speed_m_s) == (b.cut_pose.rotation_deg, b.through_speed_m_s)
         np.testing.assert_array_equal(a.q, b.q)
+        assert (a.report.min_clearance_m, a.report.closest_pair) == (b.report.min_clearance_m, b.report.closest_pair)
         plans.append((a, b))
     return plans
 
@@ -120,6 +121,21 @@ def test_approach_probes_change_no_decision(robot, monkeypatch):
     retried = sum(p.timings_ms["candidates"] > 1 or p.through_speed_m_s == 0 for _, p in plans)
     assert retried >= 3  # the fallbacks the probes shortcut were exercised
     assert True in heads and False in heads  # both outcomes of the first-half check (seed 6: nodes 62, 78)
+
+
+def test_approach_probes_change_no_decision_with_a_drop_window_and_the_way_on(robot):
+    """As above with the sim cell's drop window and a next configuration: several drop candidates per
+    node, the retreat built once per through speed and reused across them (the cache), and a limit
+    failure of a later drop after a collision of an earlier one."""
+    from harvest.planning.plan import PlanSettings
+
+    settings = PlanSettings(drop_window_m=(0.1, 0.1, 0.05))
+    fast, plain = Planner(robot, settings), Planner(robot, settings)
+    plain.probe_joint_moves = False
+    q_next = scan_configuration(robot) + np.radians([-40.0, 10.0, -15.0, 30.0, 0.0, 45.0])
+    plans = _same_plans(fast, plain, robot, seed=6, nodes=60, failure=lambda exc: type(exc).__name__,
+                        q_next=q_next)
+    assert len(plans) >= 30 and any(not np.allclose(f.q[-1], drop_configuration(robot)) for f, _ in plans)
 
 
 def test_configuration_motion_bound_changes_no_plan(robot):

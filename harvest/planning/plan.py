@@ -247,7 +247,8 @@ class Planner:
             ret_line = line_path(cut.cut, cut.retreat, cut.q_cut, self.solver, s.line_spacing_m)
         timings["line_ik_ms"] = timings.get("line_ik_ms", 0.0) + (time.perf_counter() - t1) * 1e3
         speeds = [s.through_fraction * s.stroke_speed_m_s * f, 0.0] if s.through_fraction > 0 else [0.0]
-        stats = {"checks": 0, "clearance": np.inf, "pair": "", "where": -1.0}
+        stats = {"checks": 0, "where": -1.0}
+        cleared: list = []  # (segment, its min clearance [m], closest pair) of each segment that passed
         swept_cache: dict = {}
 
         def probe(seg, k: int) -> CheckFailure | None:
@@ -289,9 +290,10 @@ class Planner:
                 sc = segment_collisions(seg, checker, from_end, swept_cache)
                 stats["where"] = sc.where
                 stats["checks"] += sc.checks
-                if sc.min_clearance_m < stats["clearance"]:
-                    stats["clearance"], stats["pair"] = sc.min_clearance_m, sc.closest_pair
-                return None if sc.ok else CheckFailure(Check.COLLISION, sc.message, sc.blocker, (seg.name,))
+                if not sc.ok:
+                    return CheckFailure(Check.COLLISION, sc.message, sc.blocker, (seg.name,))
+                cleared.append((seg, sc.min_clearance_m, sc.closest_pair))
+                return None
             finally:
                 timings["checks_ms"] = timings.get("checks_ms", 0.0) + (time.perf_counter() - t_c) * 1e3
 
@@ -404,8 +406,12 @@ class Planner:
         t_c = time.perf_counter()
         report = check_trajectory(t, q, qd, qdd, lim, None, s.dt)  # limits and continuity, all samples
         timings["checks_ms"] = timings.get("checks_ms", 0.0) + (time.perf_counter() - t_c) * 1e3
-        report = replace(report, collision_checks=stats["checks"], min_clearance_m=float(stats["clearance"]),
-                         closest_pair=stats["pair"])
+        # the plan's own clearance: of the segments it is made of (not of attempts it left, which
+        # probes may have rejected before measuring them)
+        _, clearance_m, pair = min(((g, d, p) for g, d, p in cleared if any(g is x for x in segments)),
+                                   key=lambda c: c[1], default=(None, np.inf, ""))
+        report = replace(report, collision_checks=stats["checks"], min_clearance_m=float(clearance_m),
+                         closest_pair=pair)
         require_ok(report, "the cut cycle")
         return CyclePlan(node, cut, segments, t, q, qd, qdd, report, through_in, dict(timings))
 
