@@ -103,8 +103,10 @@ def test_a_joint_move_checked_up_to_a_sample_finds_the_whole_checks_first_collis
     assert 0 < first < int(at * (len(s.q) - 1)) + 1
     for upto in (first + 1, first + 7, len(s.q) - 1):
         head = segment_collisions(s, checker, upto=min(upto, len(s.q) - 1))
-        assert (head.ok, head.message, head.where, head.closest_pair) == \
-            (False, whole.message, whole.where, whole.closest_pair)
+        assert (head.ok, head.message, head.where, head.closest_pair, head.checks) == \
+            (False, whole.message, whole.where, whole.closest_pair, whole.checks)  # the same queries, too
+    assert segment_collisions(s, checker, upto=first).ok  # the exact edge: a collision at upto is past it
+    assert not segment_collisions(s, checker, upto=first + 1).ok
     assert segment_collisions(s, checker, upto=first - 1).ok
     with pytest.raises(ValueError, match="from its start"):
         segment_collisions(s, checker, from_end=True, upto=first)
