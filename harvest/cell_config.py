@@ -99,8 +99,9 @@ class KeypointSection(ConfigModel):
     """a trusted view whose detection scored below this is cut on only when another trusted
     view agrees with it (``perception.confirm_tolerance_mm`` / ``confirm_angle_deg``), or a
     view at or above it replaces it: the detector's less confident estimates that pass every
-    trust rule are where its cuts out of tolerance come from. null: one trusted view suffices
-    (the detector source only; the scale is the detector's own)"""
+    trust rule are where its cuts out of tolerance come from. On a fixed camera (one view), or
+    with ``perception.second_view`` off, such a view is never cut. null: one trusted view
+    suffices (the detector source only; the scale is the detector's own)"""
 
     @model_validator(mode="after")
     def _confirm_above_min(self) -> KeypointSection:

@@ -193,6 +193,24 @@ def test_eye_to_hand_cell_harvests_with_the_fixed_camera(tmp_path):
     cell.close()
 
 
+def test_a_fixed_camera_never_cuts_a_view_scored_below_confirm_below_score(tmp_path):
+    """keypoints.confirm_below_score on a fixed camera: no second view can confirm a less confident
+    detection, so the node is left (LOW_QUALITY, nothing planned), and the message says which rule and why."""
+    config, base = load_cell_config("sim-eye-to-hand")
+    config = config.model_copy(update={
+        "sim": config.sim.model_copy(update={"first_node": 8}),  # node 34, cut with the fixed camera
+        "keypoints": config.keypoints.model_copy(update={"confirm_below_score": 1.0})})  # every detection below
+    cell = build_cell(config, base, log_path=tmp_path / "cycles.jsonl", keypoint_source="detector", nodes=1)
+    try:
+        with CycleLog(cell.log_path) as log:
+            r = HarvestCycle(cell, log).run()[0]
+    finally:
+        cell.close()
+    assert r.outcome == Outcome.LOW_QUALITY and r.plan is None, r.message
+    assert r.message.startswith("keypoints.confirm_below_score: confidence 0.") and " < 1: " in r.message, r.message
+    assert r.message.endswith("no second view confirmed it (a fixed camera has one view)"), r.message
+
+
 def test_a_cycle_with_the_shipped_detector_logs_what_detected(sim_config, tmp_path):
     """The real detector in the cycle (no ground truth): the run_start line names its weights and
     inference settings, so a logged run can be judged and reproduced later."""
@@ -208,6 +226,7 @@ def test_a_cycle_with_the_shipped_detector_logs_what_detected(sim_config, tmp_pa
     src = records[0]["keypoint_source"]
     assert src["source"] == "detector" and src["weights"].endswith("detector_light.pt") and src["config"] == "light"
     assert src["inference"]["flip_test"] is True and src["inference"]["depth_range_m"] == [0.3, 0.9]
+    assert src["confirm_below_score"] == config.keypoints.confirm_below_score == 0.85  # the cell's key reaches it
     view = records[1]["views"][0]
     assert view["detections"] and all(d["source"] == "detector" for d in view["detections"])
     # the detector finds this node as the ground truth does, and the cut lands on its true peduncle

@@ -231,7 +231,7 @@ class HarvestCycle:
         if cell.calibration.mounting != "eye_in_hand":
             search.options = []
             if not view.quality_ok or not search.confirmed:
-                search.skipped.append("none (a fixed camera has one view)")
+                search.skipped.append("a fixed camera has one view")
         # more views while the estimate is not trusted (or not confirmed)
         self._search_views(search, target, views, enter, timings,
                            lambda: not search.best.quality_ok or not search.confirmed)
@@ -242,7 +242,7 @@ class HarvestCycle:
             what = (f"{len(search.trusted)} trusted views disagree" if len(search.trusted) > 1
                     else "no second view confirmed it" + (f" ({', '.join(search.skipped)})" if search.skipped else ""))
             rule = "perception.confirm_view" if pcfg.confirm_view else (
-                f"keypoints.confirm_below_score: confidence {best.chosen.score:.2f} < {search.confirm_below:.2f}")
+                f"keypoints.confirm_below_score: confidence {best.chosen.score:.3f} < {search.confirm_below:g}")
             return Outcome.LOW_QUALITY, f"{rule}: {what}"
         if best.points_B is None:
             return view_failure_outcome(best.failure), best.error or "no node"
@@ -298,6 +298,9 @@ class HarvestCycle:
                             search.origin_B)
             views.append(v2)
             search.record(v2, pcfg)
+        if wanted() and search.options:  # views were left that were not taken: say why
+            search.skipped.append("perception.second_view is off" if not pcfg.second_view
+                                  else f"perception.max_views ({pcfg.max_views}) reached")
 
     def _view_joints(self, nxt: NextView):
         """Joints for the view ``nxt`` (the first of its camera poses the arm reaches from where
