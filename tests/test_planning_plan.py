@@ -72,10 +72,12 @@ def test_every_sample_within_limits(robot, seed, speed):
     assert plan.report.min_clearance_m >= planner.checker.min_clearance
 
 
-def _same_plans(fast, plain, robot, seed: int, nodes: int, failure, q_next=None) -> list:
+def _same_plans(fast, plain, robot, seed: int, nodes: int, failure, q_next=None, same_queries: bool = True) -> list:
     """Plan random nodes with both planners and assert they agree: the same cut rotation,
     through speed, joint samples and reported clearance, or the same ``failure(exc)``. Returns
-    the (fast, plain) pairs of plans."""
+    the (fast, plain) pairs of plans. ``same_queries=False``: the checks query other
+    configurations (another motion bound), so the clearance they measured may differ; both
+    still clear the minimum."""
     rng = np.random.default_rng(seed)
     q0, q1 = scan_configuration(robot), drop_configuration(robot)
     plans = []
@@ -93,16 +95,24 @@ def _same_plans(fast, plain, robot, seed: int, nodes: int, failure, q_next=None)
             continue
         assert (a.cut_pose.rotation_deg, a.through_speed_m_s) == (b.cut_pose.rotation_deg, b.through_speed_m_s)
         np.testing.assert_array_equal(a.q, b.q)
-        assert (a.report.min_clearance_m, a.report.closest_pair) == (b.report.min_clearance_m, b.report.closest_pair)
+        if same_queries:
+            assert (a.report.min_clearance_m, a.report.closest_pair) == (b.report.min_clearance_m, b.report.closest_pair)
+        assert min(a.report.min_clearance_m, b.report.min_clearance_m) >= fast.checker.min_clearance
         plans.append((a, b))
     return plans
 
 
+def _named(exc) -> tuple:
+    """A planning error as the diagnosis reads it: its class, its sentence and its blocker."""
+    return type(exc).__name__, str(exc), exc.blocker
+
+
 def test_approach_probes_change_no_decision(robot, monkeypatch):
     """The cheap rejection (probing approach and drop moves before their complete check) gives the same plans
-    and the same failures as the complete checks alone, over random nodes (these include nodes
-    where approaches collide and later cut poses or the stopping approach are used, and
-    approaches whose late probe collided with the first collision before half-way and after)."""
+    and the same failures as the complete checks alone: the same error, sentence and blocker (a plan that
+    fails names the complete check's first collision, not a probe's pair). Over random nodes; these include
+    nodes where approaches collide and later cut poses or the stopping approach are used, and approaches
+    whose late probe collided with the first collision before half-way and after."""
     import harvest.planning.plan as plan_module
 
     heads = []  # (ok,) of each first-half check after a late probe collided
@@ -117,7 +127,7 @@ def test_approach_probes_change_no_decision(robot, monkeypatch):
     monkeypatch.setattr(plan_module, "segment_collisions", segment_collisions)
     fast, plain = Planner(robot), Planner(robot)
     plain.probe_joint_moves = False
-    plans = _same_plans(fast, plain, robot, seed=6, nodes=120, failure=lambda exc: type(exc).__name__)
+    plans = _same_plans(fast, plain, robot, seed=6, nodes=120, failure=_named)
     retried = sum(p.timings_ms["candidates"] > 1 or p.through_speed_m_s == 0 for _, p in plans)
     assert retried >= 3  # the fallbacks the probes shortcut were exercised
     assert True in heads and False in heads  # both outcomes of the first-half check (seed 6: nodes 62, 78)
@@ -133,7 +143,7 @@ def test_approach_probes_change_no_decision_with_a_drop_window_and_the_way_on(ro
     fast, plain = Planner(robot, settings), Planner(robot, settings)
     plain.probe_joint_moves = False
     q_next = scan_configuration(robot) + np.radians([-40.0, 10.0, -15.0, 30.0, 0.0, 45.0])
-    plans = _same_plans(fast, plain, robot, seed=6, nodes=60, failure=lambda exc: type(exc).__name__,
+    plans = _same_plans(fast, plain, robot, seed=6, nodes=60, failure=_named,
                         q_next=q_next)
     assert len(plans) >= 30 and any(not np.allclose(f.q[-1], drop_configuration(robot)) for f, _ in plans)
 
@@ -144,7 +154,7 @@ def test_configuration_motion_bound_changes_no_plan(robot):
     fast, plain = Planner(robot), Planner(robot)
     plain.checker.configuration_bound = False
     plans = _same_plans(fast, plain, robot, seed=11, nodes=100,
-                        failure=lambda exc: (type(exc).__name__, str(exc).split(":")[0]))
+                        failure=lambda exc: (type(exc).__name__, str(exc).split(":")[0]), same_queries=False)
     assert sum(f.report.collision_checks for f, _ in plans) < 0.85 * sum(p.report.collision_checks for _, p in plans)
 
 

@@ -7,9 +7,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from harvest.planning.checks import segment_collisions
 from harvest.planning.errors import CollisionError, JointLimitError, OutOfReachError
 from harvest.planning.trajectory import Segment
-from harvest.planning.verdicts import Check, CheckFailure
+from harvest.planning.verdicts import Check, CheckFailure, pair_blocker
 
 PROBE_SPREAD = 6
 """a stopping approach is probed at every second sample within this many samples of the one
@@ -22,6 +23,23 @@ def probes_near(seg: Segment, q_hit: np.ndarray) -> tuple:
     space) to ``q_hit``."""
     near = int(np.argmin(np.abs(seg.q - q_hit).sum(axis=1)))
     return tuple(range(max(near - PROBE_SPREAD, 0), min(near + PROBE_SPREAD, len(seg.q) - 1) + 1, 2))
+
+
+def probe_sample(seg: Segment, checker, k: int) -> CheckFailure | None:
+    """The failure at sample ``k`` of the joint move ``seg`` when it is closer than the clearance, else
+    None: a cheap rejection, since such a sample fails the complete check too. It names the probed
+    sample's pair; its ``complete()`` runs the complete check up to ``k`` once, for the first
+    collision's (what a plan that fails reports)."""
+    d, pair = checker.min_distance(seg.q[k])
+    if d >= checker.min_clearance:
+        return None
+
+    def first_collision() -> CheckFailure | None:
+        sc = segment_collisions(seg, checker, upto=k + 1)
+        return None if sc.ok else CheckFailure(Check.COLLISION, sc.message, sc.blocker, (seg.name,))
+
+    return CheckFailure(Check.COLLISION, f"{seg.name} sample {k} (t={seg.t[k]:.3f} s into it): {pair} closer than "
+                        f"{checker.min_clearance * 1e3:.1f} mm", pair_blocker(pair), (seg.name,), exact=first_collision)
 
 
 LATE_PROBES = (0.7, 0.6, 0.8)

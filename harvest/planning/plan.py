@@ -27,8 +27,8 @@ stopping drop move) a few samples are measured where a collision is likely (half
 complete check too, and it is only used where it leads to the same decision (past half-way,
 with the first half then checked completely); free probes leave the complete check to
 decide (``Planner.probe_joint_moves = False`` turns them off; the test compares both). A
-probe's failure names the probed sample's pair, which may differ from the complete check's
-first collision: the same decision, another blocker named.
+plan that fails names the complete check's first collision: where a probe rejected its last
+attempt, that check runs once, up to the probed sample (``CheckFailure.complete``).
 
 Scene: the main stem as two cylinders from N, one along N->U and one along N->D (the stem
 bends at every truss node, so one straight line through U and D would lie inside the stem's
@@ -43,7 +43,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from harvest.planning.attempts import last_before_half, late_probes, longer_stroke_may_help, probes_near
+from harvest.planning.attempts import last_before_half, late_probes, longer_stroke_may_help, probe_sample, probes_near
 from harvest.planning.checks import check_trajectory, require_ok, seam_violation, segment_collisions, segment_limits_ok
 from harvest.planning.cut_geometry import NodeKeypoints
 from harvest.planning.cut_search import CutPose, CutSettings
@@ -209,7 +209,7 @@ class Planner:
             return plan
         if last is None:
             raise _failure(node, tried)
-        err = last.error()
+        err = last.complete().error()  # (the pair the complete check names, not a probe's)
         raise type(err)(f"{err} (after {s.max_cut_candidates if cut is not None else 'all'} feasible cut poses)",
                         blocker=err.blocker, cause=err.cause)
 
@@ -253,13 +253,10 @@ class Planner:
 
         def probe(seg, k: int) -> CheckFailure | None:
             """The failure at sample ``k`` when it is closer than the clearance, else None."""
-            d, pair = checker.min_distance(seg.q[k])
             stats["checks"] += checker.query_classes
-            if d >= checker.min_clearance:
-                return None
-            stats["where"] = k / max(len(seg.q) - 1, 1)
-            return CheckFailure(Check.COLLISION, f"{seg.name} sample {k} (t={seg.t[k]:.3f} s into it): {pair} closer "
-                                f"than {checker.min_clearance * 1e3:.1f} mm", pair_blocker(pair), (seg.name,))
+            if failed := probe_sample(seg, checker, k):
+                stats["where"] = k / max(len(seg.q) - 1, 1)
+            return failed
 
         def accept(seg, from_end: bool = False, probes: tuple = (), late: tuple = ()) -> CheckFailure | None:
             """None when the segment passes every check, else the failure.

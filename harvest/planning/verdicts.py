@@ -22,7 +22,8 @@ raised; a message's wording never decides anything.
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 
 
 class Blocker(enum.StrEnum):
@@ -182,6 +183,15 @@ class CheckFailure:
     blocker: Blocker | None = None
     segments: tuple[str, ...] = ()
     raised: Exception | None = None
+    exact: Callable[[], CheckFailure | None] | None = field(default=None, compare=False, repr=False)
+    """a probe's failure: the complete check up to the probed sample, run on demand (a probe names
+    the probed sample's pair; the complete check names the first collision)"""
+
+    def complete(self) -> CheckFailure:
+        """This failure as the complete check names it (the first collision, its pair and
+        blocker): runs ``exact`` for a probe's failure, the same failure for any other."""
+        got = self.exact() if self.exact is not None else None
+        return got if got is not None else self
 
     def error(self) -> Exception:
         """The planning error this failure is raised as: by its kind (the sentence around its
