@@ -34,6 +34,16 @@ class ModelConfig(ConfigModel):
     trainable_backbone_layers: int = Field(5, ge=0, le=8)
     """ResNet: trainable layers from the top (of conv1, layer1-4); EfficientNet-Lite0: trainable
     parts from the top (of stem + 7 stages: 8 = all)."""
+    input_channels: int = 3
+    """3: RGB (the paper's input); 4: RGB + the aligned depth as a 4th channel, normalised by
+    :func:`perception.detector.depth_input.normalise_depth` (``efficientnet_lite0`` only: its stem
+    convolution takes 4 channels, and weights of a 3-channel model start it with the depth
+    weights at zero, see :func:`perception.detector.depth_input.widen_stem`)."""
+    trainable_stem: bool = False
+    """EfficientNet-Lite0: the stem (its first convolution) trainable even where
+    ``trainable_backbone_layers`` leaves it frozen; the stages between stay frozen, but the
+    backward pass then runs through them. A 4-channel model needs it: its depth weights start at
+    zero and learn only in the stem."""
     fpn_channels: int = Field(256, ge=16)
     anchor_sizes: list[list[int]] = [[64, 128, 256]] * 5
     """One list of sizes per FPN level (the same count on every level)."""
@@ -64,6 +74,20 @@ class ModelConfig(ConfigModel):
             raise ValueError("keypoint_head_layers needs at least one convolution width")
         if self.pretrained_backbone == "wheel" and self.backbone != "efficientnet_lite0":
             raise ValueError("pretrained_backbone 'wheel' exists only for efficientnet_lite0")
+        if self.input_channels not in (3, 4):
+            raise ValueError(f"model.input_channels must be 3 (RGB) or 4 (RGB + aligned depth), "
+                             f"got {self.input_channels}")
+        if self.backbone != "efficientnet_lite0" and self.input_channels != 3:
+            raise ValueError(f"model.input_channels 4 (RGB + depth) exists only for the efficientnet_lite0 backbone "
+                             f"(its stem convolution is widened for depth); {self.backbone} takes RGB: set "
+                             "input_channels: 3")
+        if self.backbone != "efficientnet_lite0" and self.trainable_stem:
+            raise ValueError(f"model.trainable_stem exists only for efficientnet_lite0; for {self.backbone}, "
+                             "trainable_backbone_layers decides which layers train")
+        if self.input_channels == 4 and not self.trainable_stem and self.trainable_backbone_layers < 8:
+            raise ValueError("model.input_channels 4 needs the stem trainable (trainable_stem: true, or "
+                             "trainable_backbone_layers: 8): the depth channel's weights start at zero and "
+                             "learn only there")
         return self
 
 

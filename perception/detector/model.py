@@ -11,6 +11,8 @@ torch file, holds anything but tensors, or does not fit the configuration. Its m
 our own: torch's (cut short, or advising to load the file unsafely) are never passed on.
 :func:`init_weights` starts a training run from other weights (fine-tuning): the shipped model,
 a run's weights, or torchvision's COCO Keypoint R-CNN from the torch cache (the paper's recipe).
+A 4-channel model (``model.input_channels: 4``, RGB + depth) starts from 3-channel weights with
+its stem widened (:mod:`perception.detector.depth_input`); :func:`load_weights` never widens.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ from torchvision.ops.feature_pyramid_network import FeaturePyramidNetwork, LastL
 
 from harvest_core.errors import PerceptionError
 from perception import KEYPOINT_NAMES
+from perception.detector import depth_input as din
 from perception.detector.config import DetectorConfig, ModelConfig
 
 NUM_CLASSES = 2  # background + peduncle_node
@@ -73,13 +76,14 @@ class _MBConv(nn.Module):
 
 
 class EfficientNetLite0Features(nn.Module):
-    """EfficientNet-Lite0 trunk (no head) returning strides 8, 16, 32 (40, 112, 320 channels)."""
+    """EfficientNet-Lite0 trunk (no head) returning strides 8, 16, 32 (40, 112, 320 channels);
+    ``in_channels``: 3 (RGB) or 4 (RGB + depth)."""
 
     out_channels_list = [40, 112, 320]
 
-    def __init__(self, norm=nn.BatchNorm2d) -> None:
+    def __init__(self, norm=nn.BatchNorm2d, in_channels: int = 3) -> None:
         super().__init__()
-        self._conv_stem = nn.Conv2d(3, 32, 3, 2, 1, bias=False)
+        self._conv_stem = nn.Conv2d(in_channels, 32, 3, 2, 1, bias=False)
         self._bn0 = norm(32, eps=1e-3) if norm is not nn.BatchNorm2d else norm(32, momentum=0.01, eps=1e-3)
         blocks, cin, self._taps = [], 32, []
         for k, s, e, cout, n in _LITE0_STAGES:
@@ -112,9 +116,9 @@ def lite0_wheel_weights() -> Path:
 
 
 class _LiteFPN(nn.Module):
-    def __init__(self, fpn_channels: int, norm=nn.BatchNorm2d):
+    def __init__(self, fpn_channels: int, norm=nn.BatchNorm2d, in_channels: int = 3):
         super().__init__()
-        self.body = EfficientNetLite0Features(norm)
+        self.body = EfficientNetLite0Features(norm, in_channels)
         self.fpn = FeaturePyramidNetwork(self.body.out_channels_list, fpn_channels, extra_blocks=LastLevelMaxPool())
         self.out_channels = fpn_channels
 
@@ -148,22 +152,23 @@ def _backbone(cfg: ModelConfig) -> nn.Module:
         if cfg.fpn_channels != bb.out_channels:
             raise WeightsError("torchvision's mobilenet_v3_large FPN has 256 channels; set fpn_channels: 256")
         return bb
-    bb = _LiteFPN(cfg.fpn_channels, _norm(cfg))
-    _freeze_lite(bb.body, cfg.trainable_backbone_layers)
+    bb = _LiteFPN(cfg.fpn_channels, _norm(cfg), cfg.input_channels)
+    _freeze_lite(bb.body, cfg.trainable_backbone_layers, cfg.trainable_stem)
     return bb
 
 
-def _freeze_lite(body: EfficientNetLite0Features, trainable_stages: int) -> None:
-    """Keep the top ``trainable_stages`` of the 8 parts (stem + 7 stages) trainable."""
+def _freeze_lite(body: EfficientNetLite0Features, trainable_stages: int, trainable_stem: bool = False) -> None:
+    """Keep the top ``trainable_stages`` of the 8 parts (stem + 7 stages) trainable, and the stem
+    too when ``trainable_stem``."""
     parts: list[list[nn.Module]] = [[body._conv_stem, body._bn0]]
     i = 0
     for *_, n in _LITE0_STAGES:
         parts.append(list(body._blocks[i:i + n]))
         i += n
-    for part in parts[: max(len(parts) - trainable_stages, 0)]:
+    for j, part in enumerate(parts[: max(len(parts) - trainable_stages, 0)]):
         for module in part:
             for p in module.parameters():
-                p.requires_grad_(False)
+                p.requires_grad_(j == 0 and trainable_stem)
 
 
 def feature_names(cfg: ModelConfig) -> list[str]:
@@ -184,6 +189,8 @@ def build_model(config: DetectorConfig | ModelConfig) -> KeypointRCNN:
     c = backbone.out_channels
     kp_layers = list(cfg.keypoint_head_layers)
     mean, std = (LITE_MEAN, LITE_STD) if cfg.backbone == "efficientnet_lite0" else (IMAGENET_MEAN, IMAGENET_STD)
+    if cfg.input_channels == 4:  # the depth channel comes normalised (depth_input.normalise_depth)
+        mean, std = [*mean, din.DEPTH_MEAN], [*std, din.DEPTH_STD]
     model = KeypointRCNN(
         backbone,
         num_classes=None,
@@ -207,6 +214,8 @@ def build_model(config: DetectorConfig | ModelConfig) -> KeypointRCNN:
         keypoint_head=KeypointRCNNHeads(c, kp_layers),
         keypoint_predictor=KeypointRCNNPredictor(kp_layers[-1], len(KEYPOINT_NAMES)),
     )
+    if cfg.input_channels == 4:  # the same, but depth is resized nearest-neighbour
+        model.transform = din.RGBDTransform(cfg.min_size, cfg.max_size, mean, std)
     return model
 
 
@@ -220,6 +229,7 @@ def load_pretrained_backbone(model: KeypointRCNN, cfg: ModelConfig) -> None:
     wanted = body.state_dict()
     if cfg.backbone != "efficientnet_lite0":
         state = {k.removeprefix("backbone.body."): v for k, v in state.items()}
+    state, _ = din.widen_state(state, wanted, din.BODY_STEM_KEY)  # ImageNet RGB weights, depth weights 0
     picked = {k: v for k, v in state.items() if k in wanted and tuple(v.shape) == tuple(wanted[k].shape)}
     missing = sorted(set(wanted) - set(picked))
     if missing:
@@ -281,6 +291,7 @@ def load_weights(model: nn.Module, path: str | Path, config_name: str = "") -> N
     path = Path(path)
     state = _read_state(path)
     wanted = model.state_dict()
+    _check_channels(path, state, wanted, config_name, "weights file")
     missing = sorted(set(wanted) - set(state))
     unexpected = sorted(set(state) - set(wanted))
     wrong = sorted(k for k in set(wanted) & set(state) if tuple(wanted[k].shape) != tuple(state[k].shape))
@@ -298,6 +309,19 @@ def load_weights(model: nn.Module, path: str | Path, config_name: str = "") -> N
         raise WeightsError(f"weights file {path} does not fit the detector config {what}: {'; '.join(parts)}. "
                            "Pass the config the weights were trained with")
     model.load_state_dict({k: v.to(wanted[k].dtype) for k, v in state.items()})
+
+
+def _check_channels(path: Path, state: dict, wanted: dict, config_name: str, what: str, widens: bool = False) -> None:
+    """A :class:`WeightsError` naming the file and both input channel counts when its stem takes
+    another number of input channels than the model's (fewer is fine where ``widens``)."""
+    have, need = din.stem_channels(state), din.stem_channels(wanted)
+    if have is None or need is None or have == need or (widens and have < need):
+        return
+    fix = ("pass the config it was trained with, or start a 4-channel run from it (harvest train light-depth "
+           "--init FILE: its stem is widened)" if have < need else "pass the 4-channel config it was trained with")
+    words = din.CHANNEL_WORDS
+    raise WeightsError(f"{what} {path} takes {have} input channels ({words.get(have, '?')}) but the detector config "
+                       f"{config_name or '(this one)'} has model.input_channels: {need} ({words.get(need, '?')}); {fix}")
 
 
 COCO_INIT = "coco"
@@ -331,11 +355,17 @@ def init_weights(model: nn.Module, path: str | Path, config_name: str = "") -> d
     ours). Refused (:class:`WeightsError`) when under half of the model's parameters would come
     from the file: the weights are of another backbone or configuration.
 
-    Returns ``{"file", "tensors_loaded", "tensors", "parameters_loaded", "parameters", "not_loaded"}``
-    (``not_loaded``: the model's modules left as initialised, as name prefixes)."""
+    A 4-channel model takes 3-channel weights with its stem widened (depth weights 0); weights of
+    a 4-channel model are refused for a 3-channel one.
+
+    Returns ``{"file", "tensors_loaded", "tensors", "parameters_loaded", "parameters", "not_loaded",
+    "widened"}`` (``not_loaded``: the model's modules left as initialised, as name prefixes;
+    ``widened``: the tensors given zero weights for the depth channel)."""
     path = coco_keypoint_rcnn_file() if str(path) == COCO_INIT else Path(path)
     state = dict(_read_state(path))
     wanted = model.state_dict()
+    _check_channels(path, state, wanted, config_name, "--init", widens=True)
+    state, widened = din.widen_state(state, wanted, din.STEM_KEY)  # 3-channel weights for RGB + depth: depth weights 0
     for kind in ("weight", "bias"):  # torchvision < 0.13 saved the RPN head's conv unwrapped
         old, new = f"rpn.head.conv.{kind}", f"rpn.head.conv.0.0.{kind}"
         if old in state and new in wanted and new not in state:
@@ -355,7 +385,7 @@ def init_weights(model: nn.Module, path: str | Path, config_name: str = "") -> d
     counted = [k for k in wanted if not k.endswith("num_batches_tracked")]  # a batch norm's step count: no weight
     left = sorted({k.rsplit(".", 1)[0] for k in counted if k not in picked})
     return {"file": str(path), "tensors_loaded": sum(k in picked for k in counted), "tensors": len(counted),
-            "parameters_loaded": n_loaded, "parameters": n_params, "not_loaded": left}
+            "parameters_loaded": n_loaded, "parameters": n_params, "not_loaded": left, "widened": widened}
 
 
 def count_parameters(model: nn.Module) -> int:
