@@ -151,24 +151,37 @@ class Sample:
     def load_frame(self) -> RGBDFrame:
         """Colour, depth [m], intrinsics and camera pose (when known) as an RGBDFrame."""
         color = self.load_color()
-        if self.depth_file is None:
-            raise DatasetError(
-                f"image {self.file_name} has no depth; the 3D stage needs aligned depth "
-                "(annotation-only exports such as CVAT's carry none)"
-            )
-        cam = self.load_camera()
+        cam = self._camera_for_depth("the 3D stage")
         try:
             intr = CameraIntrinsics.from_dict(cam["intrinsics"])
-            scale = float(cam["depth_scale_m"])
         except (KeyError, InputError) as exc:
+            raise DatasetError(f"camera file {self.root / self.camera_file} is invalid: {exc}") from exc
+        pose = Transform.from_dict(cam["X_W_C"]) if cam.get("X_W_C") else None
+        return RGBDFrame(color, self._read_depth_m(cam), intr, float(cam.get("timestamp_s", 0.0)), pose)
+
+    def load_depth_m(self, needed_by: str = "the detector's depth channel") -> np.ndarray:
+        """The aligned depth image alone, (H, W) float32 [m] (0 = no data)."""
+        return self._read_depth_m(self._camera_for_depth(needed_by))
+
+    def _camera_for_depth(self, needed_by: str) -> dict:
+        if self.depth_file is None:
+            raise DatasetError(
+                f"image {self.file_name} has no depth; {needed_by} needs aligned depth "
+                "(annotation-only exports such as CVAT's carry none)"
+            )
+        return self.load_camera()
+
+    def _read_depth_m(self, cam: dict) -> np.ndarray:
+        try:
+            scale = float(cam["depth_scale_m"])
+        except (KeyError, TypeError, ValueError) as exc:
             raise DatasetError(f"camera file {self.root / self.camera_file} is invalid: {exc}") from exc
         raw = cv2.imread(str(self.root / self.depth_file), cv2.IMREAD_UNCHANGED)
         if raw is None:
             raise DatasetError(f"cannot read depth image {self.root / self.depth_file}")
         if raw.dtype != np.uint16 or raw.ndim != 2:
             raise DatasetError(f"depth image {self.depth_file} must be single-channel 16-bit, got {raw.dtype} {raw.shape}")
-        pose = Transform.from_dict(cam["X_W_C"]) if cam.get("X_W_C") else None
-        return RGBDFrame(color, depth_from_raw(raw, scale), intr, float(cam.get("timestamp_s", 0.0)), pose)
+        return depth_from_raw(raw, scale)
 
 
 class Dataset:

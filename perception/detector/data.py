@@ -8,6 +8,10 @@ images without any annotated node (our distractor-only frames, aimed at leaf nod
 kept too, as hard negatives: every proposal on them is background. Horizontal flip mirrors x and keeps
 U, N, D, P in place (the identity flip map: they have no left/right twins).
 
+With ``input_channels=4`` (``model.input_channels: 4``) each image gets its aligned depth as a 4th
+channel (:func:`perception.detector.depth_input.normalise_depth`): resized nearest-neighbour,
+flipped with the colour, and never touched by the colour augmentations.
+
 Augmentation is drawn from ``numpy.random.default_rng([seed, epoch, index])``, so a run is
 repeatable and the same on resume and with any number of loader workers.
 """
@@ -23,6 +27,7 @@ import torch
 from harvest_core.errors import DatasetError
 from perception.dataset import Dataset, Sample
 from perception.detector.config import AugmentConfig
+from perception.detector.depth_input import normalise_depth, resize_depth
 
 # ImageNet PCA of RGB on [0, 1] pixels (AlexNet's "lighting" noise, as in detectron2)
 _EIGVAL = np.array([0.2175, 0.0188, 0.0045])
@@ -60,8 +65,10 @@ def _gray(img: np.ndarray) -> np.ndarray:
 
 def augment(img: np.ndarray, target: dict, cfg: AugmentConfig, rng: np.random.Generator):
     """Colour jitter (brightness, contrast, saturation in random order), PCA lighting and
-    horizontal flip. ``img``: (H, W, 3) float32 RGB in [0, 1]. Returns new arrays."""
-    img = img.copy()
+    horizontal flip. ``img``: (H, W, 3) float32 RGB in [0, 1], or (H, W, 4) with the normalised
+    depth last: the colour changes touch RGB only, the flip all channels. Returns new arrays."""
+    extra = img[..., 3:].copy()  # depth (or nothing): not a colour
+    img = img[..., :3].copy()
     ops = ["brightness", "contrast", "saturation"]
     rng.shuffle(ops)
     for op in ops:
@@ -76,7 +83,7 @@ def augment(img: np.ndarray, target: dict, cfg: AugmentConfig, rng: np.random.Ge
             img = (img - g) * a + g
     if cfg.lighting_std > 0:
         img = img + (_EIGVEC @ (rng.normal(0, cfg.lighting_std, 3) * _EIGVAL))[None, None, :]
-    img = np.clip(img, 0, 1).astype(np.float32)
+    img = np.concatenate([np.clip(img, 0, 1).astype(np.float32), extra.astype(np.float32)], axis=-1)
     target = {k: v.copy() for k, v in target.items()}
     if rng.random() < cfg.hflip:
         w = img.shape[1]
@@ -90,13 +97,18 @@ def augment(img: np.ndarray, target: dict, cfg: AugmentConfig, rng: np.random.Ge
 
 
 class KeypointDataset(torch.utils.data.Dataset):
-    """Training view of a dataset: (image tensor (3, H, W) in [0, 1], target dict)."""
+    """Training view of a dataset: (image tensor (3, H, W) in [0, 1], target dict); with
+    ``input_channels=4``, (4, H, W): the normalised aligned depth last."""
 
     def __init__(self, dataset: Dataset | str | Path | list, augment_cfg: AugmentConfig | None = None,
-                 seed: int = 0, short_side: int | None = None, negatives: bool = False):
+                 seed: int = 0, short_side: int | None = None, negatives: bool = False, input_channels: int = 3):
         """``dataset``: one dataset (folder, COCO JSON or an open :class:`Dataset`) or a list
         of them, used together. ``negatives``: also keep the images without any annotated
-        node (:func:`is_negative`)."""
+        node (:func:`is_negative`). ``input_channels``: 3 (RGB) or 4 (RGB + depth: every image
+        used needs its depth, else a :class:`DatasetError` names the dataset)."""
+        if input_channels not in (3, 4):
+            raise DatasetError(f"input_channels must be 3 (RGB) or 4 (RGB + depth), got {input_channels}")
+        self.input_channels = input_channels
         self.samples = []
         self.sources: list[dict] = []
         """Per dataset: its folder, images in all, images used with nodes and without (negatives)."""
@@ -110,6 +122,13 @@ class KeypointDataset(torch.utils.data.Dataset):
             self.samples += kept
             negs = [s for s in ds.samples if is_negative(s)] if negatives else []
             self.samples += negs
+            blind = [s for s in kept + negs if not s.has_depth]
+            if input_channels == 4 and blind:
+                raise DatasetError(
+                    f"dataset {ds.root}: the detector config takes depth as a 4th input channel (model.input_channels: "
+                    f"4) but {len(blind)} of its {len(kept) + len(negs)} images used have no aligned depth (e.g. "
+                    f"{blind[0].file_name}; annotation-only exports such as CVAT's carry none): give datasets with "
+                    "depth (harvest synth writes it), or train a 3-channel config")
             self.sources.append({"root": str(ds.root), "images": len(ds.samples), "with_nodes": len(kept),
                                  "negatives": len(negs)})
         self.augment_cfg = augment_cfg
@@ -128,16 +147,26 @@ class KeypointDataset(torch.utils.data.Dataset):
         epoch, index = index if isinstance(index, tuple) else (self.epoch, index)
         sample = self.samples[index]
         img = sample.load_color()
+        depth = None
+        if self.input_channels == 4:
+            depth = sample.load_depth_m()
+            if depth.shape != img.shape[:2]:
+                raise DatasetError(f"{sample.root}: depth image {sample.depth_file} is {depth.shape[1]}x{depth.shape[0]} "
+                                   f"but colour image {sample.file_name} {img.shape[1]}x{img.shape[0]}: not aligned")
         target = target_of(sample)
         if self.short_side and min(img.shape[:2]) > self.short_side:
             scale = self.short_side / min(img.shape[:2])
             h, w = round(img.shape[0] * scale), round(img.shape[1] * scale)
             sx, sy = w / img.shape[1], h / img.shape[0]
             img = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
+            if depth is not None:
+                depth = resize_depth(depth, (w, h))  # nearest: no pixel without depth blended in
             target["boxes"] = target["boxes"] * np.array([sx, sy, sx, sy], np.float32)
             target["keypoints"][..., 0] *= sx
             target["keypoints"][..., 1] *= sy
         img = img.astype(np.float32) / 255.0
+        if depth is not None:
+            img = np.concatenate([img, normalise_depth(depth)[..., None]], axis=-1)
         if self.augment_cfg is not None:
             img, target = augment(img, target, self.augment_cfg, np.random.default_rng([self.seed, epoch, index]))
         tensor = torch.from_numpy(np.ascontiguousarray(img.transpose(2, 0, 1)))

@@ -15,6 +15,8 @@ wrong with it (:func:`perception.detector.model.read_torch_file`).
 Fine-tuning: ``init`` starts a new run from other weights (the shipped model, a run's
 weights.pt, or ``coco``: torchvision's COCO Keypoint R-CNN from the torch cache, the paper's
 recipe; :func:`perception.detector.model.init_weights`) instead of ImageNet or random weights.
+A 4-channel config (``model.input_channels: 4``) reads each image's aligned depth too, and starts
+from 3-channel weights with its stem widened (the depth weights at 0).
 
 Stopping: SIGINT (Ctrl-C) or SIGTERM lets the current iteration finish, saves a checkpoint
 there and returns (``stopped_by`` in the summary); the run resumes from it, with the same data
@@ -171,7 +173,8 @@ def train(config: DetectorConfig, data: str | Path | list, out: str | Path, *, r
 
     _seed_all(tc.seed)
     dataset = KeypointDataset(data, config.augment, seed=tc.seed, short_side=config.model.min_size,
-                              negatives=tc.negative_images)  # (before anything is written: it may refuse)
+                              negatives=tc.negative_images,
+                              input_channels=config.model.input_channels)  # (before anything is written: it may refuse)
     summary_data = dataset_summary(dataset)
     if main:
         print(format_summary(summary_data), flush=True)
@@ -211,7 +214,9 @@ def train(config: DetectorConfig, data: str | Path | list, out: str | Path, *, r
                       f"{init_info['tensors']} tensors ({init_info['parameters_loaded']:,} of "
                       f"{init_info['parameters']:,} parameters)"
                       + (f"; left as initialised: {', '.join(left[:8])}{' ...' if len(left) > 8 else ''}" if left
-                         else "") + "; batch norm frozen" * bool(config.model.frozen_batch_norm), flush=True)
+                         else "") + "; batch norm frozen" * bool(config.model.frozen_batch_norm)
+                      + "; stem widened for depth (its depth weights start at 0)" * bool(init_info.get("widened")),
+                      flush=True)
     model.to(dev)
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.SGD(params, lr=tc.lr, momentum=tc.momentum, weight_decay=tc.weight_decay)
