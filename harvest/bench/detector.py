@@ -112,11 +112,14 @@ def _leaf_false_positives(detector, ds, thr: float, depth_range_m) -> dict:
 
 def _time(detector, images, repeats: int = 1) -> dict:
     timer = Timer()
-    detector.detect(images[0])  # warm-up
+    # a 4-channel model (RGB + depth) times with a depth image of the harvest row's 0.6 m
+    depth = {"depth_m": np.full(images[0].shape[:2], 0.6, np.float32), "depth_filter": False} \
+        if detector.input_channels == 4 else {}
+    detector.detect(images[0], **depth)  # warm-up
     for _ in range(repeats):
         for img in images:
             with timer:
-                detector.detect(img)
+                detector.detect(img, **depth)
     return timer.summary_ms()
 
 

@@ -50,7 +50,8 @@ class DetectorKeypoints:
                 "inference": cfg.inference.model_dump(mode="json"), "min_score": self.min_score}
 
     def find(self, frame, camera) -> list[Candidate]:
-        dets = self.detector.detect(frame.color, keep="all", score_threshold=0.05)
+        depth = {"depth_m": frame.depth_m, "depth_filter": False} if self.detector.input_channels == 4 else {}
+        dets = self.detector.detect(frame.color, keep="all", score_threshold=0.05, **depth)  # depth: a 4-channel input
         return [Candidate(d.keypoints_px, d.box_xywh, d.score, "detector") for d in dets]
 
 

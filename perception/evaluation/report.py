@@ -52,16 +52,19 @@ __all__ = ["NEGATIVE_GROUP", "SELECTION_WORDS", "VIEWPOINTS", "angle_metrics", "
 
 def run_detector(detector, dataset: Dataset, score_threshold: float | None = None, progress: bool = True,
                  keep: str | None = None) -> tuple[list[list[Detection]], list[float]]:
-    """Detections for every image and the seconds each took."""
+    """Detections for every image and the seconds each took; a 4-channel detector (RGB + depth)
+    gets each sample's aligned depth as its input (the depth range stays the report's to apply)."""
     import time
 
     from tqdm import tqdm
 
     preds, times = [], []
+    with_depth = getattr(detector, "input_channels", 3) == 4
     for sample in tqdm(dataset.samples, desc="detect", unit="img", disable=not progress):
         img = sample.load_color()
+        depth = {"depth_m": sample.load_depth_m(), "depth_filter": False} if with_depth else {}
         t0 = time.perf_counter()
-        preds.append(detector.detect(img, keep=keep, score_threshold=score_threshold))
+        preds.append(detector.detect(img, keep=keep, score_threshold=score_threshold, **depth))
         times.append(time.perf_counter() - t0)
     return preds, times
 
