@@ -10,7 +10,8 @@ Train the Keypoint R-CNN peduncle-node detector (1 class, keypoints U, N, D, P).
 
 CONFIG is a name in configs/detector/ (paper: ResNet50-FPN as in Ci et al.; light:
 EfficientNet-Lite0-FPN for a CPU; light-finetune: light with a short schedule for
-fine-tuning) or a YAML path. DIR is any dataset `harvest synth`
+fine-tuning; light-depth: light with the aligned depth as a 4th input channel, from
+--init models/detector_light.pt) or a YAML path. DIR is any dataset `harvest synth`
 writes, or a COCO Annotator / CVAT COCO-keypoints export; several DIRs are used together
 (e.g. synthetic scenes and your own labelled images). The run folder RUN gets
 config.yaml, checkpoint.pt (resume), weights.pt (inference) and metrics.jsonl.

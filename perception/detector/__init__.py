@@ -1,7 +1,7 @@
 """Keypoint R-CNN peduncle-node detector (torchvision): configs, model, data, training, inference.
 
 Importing this package is cheap; torch is imported by ``model``, ``data``, ``train`` (with
-``ranks``, its torchrun helpers) and ``infer`` only. The output value :class:`Detection`
+``ranks``, its torchrun helpers), ``infer`` and ``depth_input`` (depth as a 4th input channel) only. The output value :class:`Detection`
 lives in ``detection`` (numpy only).
 """
 
