@@ -111,8 +111,9 @@ def test_light_depth_starts_from_the_shipped_model_with_its_outputs():
     widened = Detector(model, cfg, torch.device("cpu"))
     img, _ = draw_scene(np.random.default_rng(3), 320, 240)
     a = shipped.detect(img, keep="all", score_threshold=0.05)
-    b = widened.detect(img, keep="all", score_threshold=0.05, depth_m=ramp_depth(240, 320))
-    assert len(a) == len(b)
+    # (depth as input only: the depth-range filter would drop the ramp's far half)
+    b = widened.detect(img, keep="all", score_threshold=0.05, depth_m=ramp_depth(240, 320), depth_filter=False)
+    assert a and len(a) == len(b)  # (the shipped model finds the drawn node; NMS ties could change the count)
     for d, e in zip(a, b):
         assert e.score == pytest.approx(d.score, abs=1e-4)
         np.testing.assert_allclose(e.box, d.box, atol=1e-2)
