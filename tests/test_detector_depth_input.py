@@ -19,7 +19,7 @@ from harvest_core.frame import RGBDFrame
 from perception.dataset import DatasetWriter
 from perception.detector.config import AugmentConfig, ModelConfig, load_detector_config
 from perception.detector.data import KeypointDataset
-from perception.detector.depth_input import STEM_KEY, normalise_depth, resize_depth
+from perception.detector.depth_input import DEPTH_INVALID, STEM_KEY, RGBDTransform, normalise_depth, resize_depth
 from perception.detector.infer import Detector
 from perception.detector.model import WeightsError, build_model, init_weights, read_torch_file
 from perception.detector.toy import draw_scene, write_toy_dataset
@@ -160,7 +160,8 @@ def test_training_data_has_the_depth_last_untouched_by_colour_changes_and_flippe
     np.testing.assert_array_equal(x[3].numpy(), expected)
     np.testing.assert_array_equal(y[3].numpy(), expected)  # brightness and lighting leave the depth alone
     assert not torch.equal(x[:3], y[:3])  # ... and change the colour
-    assert (x[3, :20, :40] == 0).all()  # no depth: 0
+    assert (x[3, :20, :40] == DEPTH_INVALID).all()  # no depth: a value no measured depth has
+    assert x[3, 20:].min() > DEPTH_INVALID
     assert x[3, 60, 0] == pytest.approx(-1.0, abs=0.01) and x[3, 60, -1] == pytest.approx(3.0, abs=0.01)
     torch.testing.assert_close(x[:3], KeypointDataset(root)[0][0])  # RGB as a 3-channel run reads it
     flip = KeypointDataset(root, AugmentConfig(**NO_COLOUR_CHANGE, hflip=1.0), input_channels=4)
@@ -178,19 +179,44 @@ def test_downscaled_depth_is_nearest_neighbour_never_a_blend(tmp_path):
     assert x.shape == (4, 60, 80)
     full = normalise_depth(small.samples[0].load_depth_m())
     assert set(np.unique(x[3].numpy()).tolist()) <= set(np.unique(full).tolist())  # every value one of the image's
-    assert (x[3, :10, :20] == 0).all()  # the corner without depth stays without
+    assert (x[3, :10, :20] == DEPTH_INVALID).all()  # the corner without depth stays without
     np.testing.assert_array_equal(resize_depth(full, (80, 60)), x[3].numpy())
+
+
+def test_the_model_transform_resizes_the_depth_with_the_colour_and_never_blends_it():
+    from torchvision.models.detection.transform import GeneralizedRCNNTransform
+
+    rng = np.random.default_rng(3)
+    rgb = torch.from_numpy(rng.random((3, 120, 160), dtype=np.float32))
+    depth = torch.from_numpy(normalise_depth(ramp_depth(120, 160)))[None]
+    target = {"boxes": torch.tensor([[20.0, 30.0, 90.0, 100.0]]),
+              "keypoints": torch.tensor([[[40.0, 50.0, 1.0], [60.0, 70.0, 1.0], [80.0, 90.0, 1.0], [30.0, 40.0, 1.0]]]),
+              "labels": torch.tensor([1])}
+    kw = dict(min_size=60, max_size=1000)
+    four = RGBDTransform(image_mean=[0.0] * 4, image_std=[1.0] * 4, **kw).eval()
+    three = GeneralizedRCNNTransform(image_mean=[0.0] * 3, image_std=[1.0] * 3, **kw).eval()
+    (x, tx), (y, ty) = four.resize(torch.cat([rgb, depth]), dict(target)), three.resize(rgb, dict(target))
+    assert x.shape == (4, 60, 80)  # a real resize, to half
+    torch.testing.assert_close(x[:3], y)  # the colour as the 3-channel transform resizes it
+    torch.testing.assert_close(tx["boxes"], ty["boxes"])
+    torch.testing.assert_close(tx["keypoints"], ty["keypoints"])
+    assert set(torch.unique(x[3]).tolist()) <= set(torch.unique(depth).tolist())  # nearest: never a blend
+    np.testing.assert_array_equal(x[3].numpy(), resize_depth(depth[0].numpy(), (80, 60)))  # as the loader does
 
 
 def test_a_4_channel_config_refuses_a_dataset_without_depth(tmp_path):
     root = depth_dataset(tmp_path / "ds", n=2)
     coco = json.loads((root / "annotations.json").read_text())
-    for image in coco["images"]:
-        image.pop("depth_file")
+    depth_files = [image.pop("depth_file") for image in coco["images"]]
     (root / "annotations.json").write_text(json.dumps(coco))
     assert len(KeypointDataset(root)) == 2  # colour only: fine for RGB
     with pytest.raises(DatasetError, match=r"takes depth as a 4th input channel .*2 of its 2 images used have no "
                                            r"aligned depth"):
+        KeypointDataset(root, input_channels=4)
+    for image, depth_file in zip(coco["images"], depth_files):  # depth without the camera file that gives
+        image["depth_file"], image["camera_file"] = depth_file, None  # its scale: refused up front too
+    (root / "annotations.json").write_text(json.dumps(coco))
+    with pytest.raises(DatasetError, match=r"no camera file with its depth scale"):
         KeypointDataset(root, input_channels=4)
 
 
@@ -248,3 +274,19 @@ def test_training_from_rgb_weights_moves_the_depth_weights(tmp_path):
     stem = read_torch_file(tmp_path / "run" / "weights.pt")["model"][STEM_KEY]
     assert stem.shape[1] == 4 and float(stem[:, 3].abs().max()) > 0  # the depth weights left 0
     assert Detector.load(tmp_path / "run", device="cpu").input_channels == 4
+
+
+def test_evaluate_leaves_out_images_without_depth_for_a_4_channel_detector_naming_them(tmp_path):
+    from harvest.commands.evaluate import _readable
+    from perception.dataset import Dataset
+
+    root = depth_dataset(tmp_path / "ds", n=3)
+    coco = json.loads((root / "annotations.json").read_text())
+    coco["images"][1].pop("depth_file")
+    (root / "annotations.json").write_text(json.dumps(coco))
+    ds = Dataset.open(root)
+    kept, bad = _readable(ds, needs_depth=True)
+    assert len(kept.samples) == 2 and [f for f, _ in bad] == [coco["images"][1]["file_name"]]
+    assert "no aligned depth" in bad[0][1] and "model.input_channels: 4" in bad[0][1]
+    kept3, bad3 = _readable(ds)  # an RGB detector reads all three
+    assert len(kept3.samples) == 3 and bad3 == []

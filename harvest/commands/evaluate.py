@@ -98,7 +98,7 @@ def run(args) -> int:
     ds = Dataset.open(args.data)
     if args.limit:
         ds = Dataset(ds.root, ds.samples[: args.limit], ds.info)
-    ds, bad = _readable(ds)
+    ds, bad = _readable(ds, needs_depth=det.input_channels == 4)
     with folder as out:
         result, md = evaluate_detector(det, ds, out, keep=args.keep, gt_mode=args.gt,
                                        score_threshold=args.score_threshold, pose_method=args.pose_method,
@@ -109,13 +109,18 @@ def run(args) -> int:
     return finish(bad, len(ds.samples) + len(bad), "images")
 
 
-def _readable(ds):
-    """The dataset without the images that cannot be read, and those as (file, reason)."""
+def _readable(ds, needs_depth: bool = False):
+    """The dataset without the images that cannot be read (or, for a detector that takes depth as an
+    input, have none), and those as (file, reason)."""
     from harvest_core.errors import DatasetError, HarvestError
     from perception.dataset import Dataset
 
     good, bad = [], []
     for sample in ds.samples:
+        if needs_depth and not sample.has_depth:
+            bad.append((sample.file_name, f"{sample.file_name}: no aligned depth, and the detector takes depth as "
+                                          "its 4th input channel (model.input_channels: 4)"))
+            continue
         try:
             sample.load_frame() if sample.has_depth else sample.load_color()
         except HarvestError as exc:

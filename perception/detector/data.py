@@ -122,12 +122,12 @@ class KeypointDataset(torch.utils.data.Dataset):
             self.samples += kept
             negs = [s for s in ds.samples if is_negative(s)] if negatives else []
             self.samples += negs
-            blind = [s for s in kept + negs if not s.has_depth]
+            blind = [s for s in kept + negs if not (s.has_depth and s.camera_file)]  # depth and its scale
             if input_channels == 4 and blind:
                 raise DatasetError(
                     f"dataset {ds.root}: the detector config takes depth as a 4th input channel (model.input_channels: "
-                    f"4) but {len(blind)} of its {len(kept) + len(negs)} images used have no aligned depth (e.g. "
-                    f"{blind[0].file_name}; annotation-only exports such as CVAT's carry none): give datasets with "
+                    f"4) but {len(blind)} of its {len(kept) + len(negs)} images used have no aligned depth, or no "
+                    f"camera file with its depth scale (e.g. {blind[0].file_name}; annotation-only exports such as CVAT's carry none): give datasets with "
                     "depth (harvest synth writes it), or train a 3-channel config")
             self.sources.append({"root": str(ds.root), "images": len(ds.samples), "with_nodes": len(kept),
                                  "negatives": len(negs)})

@@ -4,12 +4,14 @@ The one place for the depth input's constants: the training data (:mod:`percepti
 and inference (:mod:`perception.detector.infer`) both call :func:`normalise_depth`, and the model's
 transform leaves that channel as it is (mean :data:`DEPTH_MEAN`, std :data:`DEPTH_STD`)::
 
-    depth_in = clip((d - 0.6 m) / 0.3 m, -2, 4)    where d > 0 and finite, else 0
+    depth_in = clip((d - 0.6 m) / 0.3 m, -2, 4)    where d > 0 and finite, else -3
 
-so 0.3-0.9 m (the harvest row) reads -1..1, the rows behind 2..4, no depth 0 (the same as
-0.6 m: an invalid pixel says nothing either way). Depth is resized nearest-neighbour only
-(:func:`resize_depth`, :class:`RGBDTransform`): a pixel without depth is never blended into
-its neighbours; it is mirrored with the colour image (training flip, test-time flip).
+so 0.3-0.9 m (the harvest row) reads -1..1, the rows behind 2..4, and a pixel without depth -3,
+a value no measured depth has (0 would read as 0.6 m, the middle of the row: the sensor drops
+pixels exactly at the depth jumps around thin peduncles, and the network must be able to tell
+a hole from a stem). Depth is resized nearest-neighbour, centre-aligned as the bilinear colour
+resize is (:func:`resize_depth`, :class:`RGBDTransform`): a pixel without depth is never blended
+into its neighbours; it is mirrored with the colour image (training flip, test-time flip).
 
 Weights of a 3-channel model start a 4-channel one through :func:`widen_stem`: the RGB
 weights of the stem convolution go to its first 3 input channels and the depth weights start
@@ -30,7 +32,9 @@ DEPTH_CENTRE_M = 0.6
 DEPTH_SCALE_M = 0.3
 """[m] depth per unit of the normalised channel."""
 DEPTH_CLIP = (-2.0, 4.0)
-"""Range of the normalised channel: 0 to 1.8 m; farther reads as 1.8 m."""
+"""Range of the normalised channel for measured depth: 0 to 1.8 m; farther reads as 1.8 m."""
+DEPTH_INVALID = -3.0
+"""The normalised channel where there is no depth: below every measured value."""
 DEPTH_MEAN, DEPTH_STD = 0.0, 1.0
 """The transform's 4th ``image_mean`` / ``image_std`` entry: the channel is normalised already."""
 
@@ -47,7 +51,7 @@ def normalise_depth(depth_m: np.ndarray) -> np.ndarray:
     d = np.asarray(depth_m, dtype=np.float32)
     if d.ndim != 2:
         raise InputError(f"depth must be an (H, W) image of metres, got shape {d.shape}")
-    out = np.zeros(d.shape, np.float32)
+    out = np.full(d.shape, DEPTH_INVALID, np.float32)
     valid = np.isfinite(d) & (d > 0)
     out[valid] = np.clip((d[valid] - DEPTH_CENTRE_M) / DEPTH_SCALE_M, *DEPTH_CLIP)
     return out
@@ -55,8 +59,10 @@ def normalise_depth(depth_m: np.ndarray) -> np.ndarray:
 
 def resize_depth(depth: np.ndarray, size_wh: tuple[int, int]) -> np.ndarray:
     """Nearest-neighbour resize to ``size_wh`` (width, height): every pixel is one of the input's,
-    so a pixel without depth (0) is never averaged with a valid one."""
-    return cv2.resize(np.asarray(depth, np.float32), tuple(int(v) for v in size_wh), interpolation=cv2.INTER_NEAREST)
+    so a pixel without depth is never averaged with a valid one. Centre-aligned (INTER_NEAREST_EXACT),
+    as the colour image's bilinear resize is: INTER_NEAREST is floor-aligned, half a source pixel off."""
+    return cv2.resize(np.asarray(depth, np.float32), tuple(int(v) for v in size_wh),
+                      interpolation=cv2.INTER_NEAREST_EXACT)
 
 
 def stem_channels(state: dict, key: str = STEM_KEY) -> int | None:
@@ -94,5 +100,5 @@ class RGBDTransform(GeneralizedRCNNTransform):
         if image.shape[0] <= 3:
             return super().resize(image, target)
         rgb, target = super().resize(image[:3], target)
-        depth = torch.nn.functional.interpolate(image[None, 3:], size=rgb.shape[-2:], mode="nearest")[0]
+        depth = torch.nn.functional.interpolate(image[None, 3:], size=rgb.shape[-2:], mode="nearest-exact")[0]
         return torch.cat([rgb, depth]), target
