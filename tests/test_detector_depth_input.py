@@ -19,7 +19,15 @@ from harvest_core.frame import RGBDFrame
 from perception.dataset import DatasetWriter
 from perception.detector.config import AugmentConfig, ModelConfig, load_detector_config
 from perception.detector.data import KeypointDataset
-from perception.detector.depth_input import DEPTH_INVALID, STEM_KEY, RGBDTransform, normalise_depth, resize_depth
+from perception.detector.depth_input import (
+    DEPTH_INVALID,
+    DEPTH_MEAN,
+    DEPTH_STD,
+    STEM_KEY,
+    RGBDTransform,
+    normalise_depth,
+    resize_depth,
+)
 from perception.detector.infer import Detector
 from perception.detector.model import WeightsError, build_model, init_weights, read_torch_file
 from perception.detector.toy import draw_scene, write_toy_dataset
@@ -89,7 +97,8 @@ def test_a_widened_model_gives_the_rgb_model_s_features(tmp_path):
     with torch.inference_mode():
         x3 = rgb_model.transform([image])[0].tensors
         x4 = model.transform([torch.cat([image, depth])])[0].tensors
-        assert x4.shape[1] == 4 and torch.equal(x4[:, :3], x3) and torch.equal(x4[:, 3:], depth[None])
+        assert x4.shape[1] == 4 and torch.equal(x4[:, :3], x3)
+        torch.testing.assert_close(x4[:, 3:], (depth[None] - DEPTH_MEAN) / DEPTH_STD)  # centred as the colour is
         a, b = rgb_model.backbone(x3), model.backbone(x4)
     assert list(a) == list(b)
     for k in a:
@@ -193,7 +202,7 @@ def test_the_model_transform_resizes_the_depth_with_the_colour_and_never_blends_
               "keypoints": torch.tensor([[[40.0, 50.0, 1.0], [60.0, 70.0, 1.0], [80.0, 90.0, 1.0], [30.0, 40.0, 1.0]]]),
               "labels": torch.tensor([1])}
     kw = dict(min_size=60, max_size=1000)
-    four = RGBDTransform(image_mean=[0.0] * 4, image_std=[1.0] * 4, **kw).eval()
+    four = RGBDTransform(image_mean=[0.0, 0.0, 0.0, DEPTH_MEAN], image_std=[1.0, 1.0, 1.0, DEPTH_STD], **kw).eval()
     three = GeneralizedRCNNTransform(image_mean=[0.0] * 3, image_std=[1.0] * 3, **kw).eval()
     (x, tx), (y, ty) = four.resize(torch.cat([rgb, depth]), dict(target)), three.resize(rgb, dict(target))
     assert x.shape == (4, 60, 80)  # a real resize, to half
@@ -202,6 +211,16 @@ def test_the_model_transform_resizes_the_depth_with_the_colour_and_never_blends_
     torch.testing.assert_close(tx["keypoints"], ty["keypoints"])
     assert set(torch.unique(x[3]).tolist()) <= set(torch.unique(depth).tolist())  # nearest: never a blend
     np.testing.assert_array_equal(x[3].numpy(), resize_depth(depth[0].numpy(), (80, 60)))  # as the loader does
+    # batched with a larger image: the padding is no depth, as the transform normalises it (and colour 0,
+    # as torchvision pads)
+    big = torch.zeros(4, 64, 96)
+    batch = four.batch_images([x, big])
+    assert batch.shape == (2, 4, 64, 96)
+    torch.testing.assert_close(batch[0, :, :60, :80], x)
+    no_depth = (DEPTH_INVALID - DEPTH_MEAN) / DEPTH_STD
+    assert torch.allclose(batch[0, 3, 60:], torch.tensor(no_depth)) and torch.allclose(batch[0, 3, :, 80:],
+                                                                                       torch.tensor(no_depth))
+    assert (batch[0, :3, 60:] == 0).all() and (batch[1] == 0).all()  # the larger image has no padding
 
 
 def test_a_4_channel_config_refuses_a_dataset_without_depth(tmp_path):

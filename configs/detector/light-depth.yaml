@@ -3,7 +3,7 @@
 #   harvest train light-depth --init models/detector_light.pt \
 #       --data data/train-a data/train-b data/train-c data/train-d data/train-e --out runs/light-depth --half-weights
 # Every image needs its aligned depth (harvest synth writes it; a CVAT export has none: refused).
-# The depth channel is (d - 0.6 m) / 0.3 m clipped to [-2, 4], 0 where there is no depth
+# The depth channel is (d - 0.6 m) / 0.3 m clipped to [-2, 4], -3 where there is no depth (and in the batch padding)
 # (perception/detector/depth_input.py). --init widens the shipped stem convolution to 4 inputs:
 # its RGB weights as shipped, the depth weights at 0, so the run starts as the shipped model
 # (same outputs) and only training gives depth a say.

@@ -2,7 +2,7 @@
 
 The one place for the depth input's constants: the training data (:mod:`perception.detector.data`)
 and inference (:mod:`perception.detector.infer`) both call :func:`normalise_depth`, and the model's
-transform leaves that channel as it is (mean :data:`DEPTH_MEAN`, std :data:`DEPTH_STD`)::
+transform then centres it as it does the colour (mean :data:`DEPTH_MEAN`, std :data:`DEPTH_STD`)::
 
     depth_in = clip((d - 0.6 m) / 0.3 m, -2, 4)    where d > 0 and finite, else -3
 
@@ -28,15 +28,18 @@ from torchvision.models.detection.transform import GeneralizedRCNNTransform
 from harvest_core.errors import InputError
 
 DEPTH_CENTRE_M = 0.6
-"""[m] depth that reads 0 (the middle of the harvest row's 0.3-0.9 m)."""
+"""[m] depth that reads 0 (the middle of the harvest row's 0.3-0.9 m; no depth reads DEPTH_INVALID)."""
 DEPTH_SCALE_M = 0.3
 """[m] depth per unit of the normalised channel."""
 DEPTH_CLIP = (-2.0, 4.0)
 """Range of the normalised channel for measured depth: 0 to 1.8 m; farther reads as 1.8 m."""
 DEPTH_INVALID = -3.0
 """The normalised channel where there is no depth: below every measured value."""
-DEPTH_MEAN, DEPTH_STD = 0.0, 1.0
-"""The transform's 4th ``image_mean`` / ``image_std`` entry: the channel is normalised already."""
+DEPTH_MEAN, DEPTH_STD = 1.3, 2.5
+"""The transform's 4th ``image_mean`` / ``image_std`` entry, so that the channel the stem sees is about
+zero-mean with unit spread as the colour channels are: measured on the normalised depth of 20 synthetic
+frames (two `harvest synth` sets): mean 1.26, std 2.53 (17 % of pixels without depth, half the valid
+ones beyond 1.8 m). Fixed once a model is trained with them."""
 
 STEM_KEY = "backbone.body._conv_stem.weight"
 """The detector's first convolution (out, in, 3, 3): its ``in`` is the number of input channels."""
@@ -94,7 +97,18 @@ class RGBDTransform(GeneralizedRCNNTransform):
     """torchvision's transform for a 4-channel input: the RGB channels (and the targets) are
     resized as torchvision does (bilinear), the depth channel to the same size nearest-neighbour.
     (At the light configs' sizes the images come already at the model's size, and both are the
-    identity.)"""
+    identity.) Batching pads the depth channel with :data:`DEPTH_INVALID`, not 0: the padding
+    below a 640x360 image is no depth, not a wall at 0.6 m."""
+
+    def batch_images(self, images: list[torch.Tensor], size_divisible: int = 32) -> torch.Tensor:
+        batched = super().batch_images(images, size_divisible)
+        if batched.shape[1] > 3:
+            fill = (DEPTH_INVALID - self.image_mean[3]) / self.image_std[3]  # batching comes after normalising
+            for i, image in enumerate(images):
+                h, w = image.shape[-2:]
+                batched[i, 3, h:, :] = fill
+                batched[i, 3, :, w:] = fill
+        return batched
 
     def resize(self, image: torch.Tensor, target: dict | None = None):
         if image.shape[0] <= 3:
