@@ -309,3 +309,22 @@ def test_evaluate_leaves_out_images_without_depth_for_a_4_channel_detector_namin
     assert "no aligned depth" in bad[0][1] and "model.input_channels: 4" in bad[0][1]
     kept3, bad3 = _readable(ds)  # an RGB detector reads all three
     assert len(kept3.samples) == 3 and bad3 == []
+
+
+def test_training_and_inference_give_the_model_the_same_4_channel_tensor_for_a_frame(tmp_path):
+    """The loader (training) and Detector._tensor (the cells, evaluate) build one frame's input alike:
+    colour downscaled with the area filter, depth nearest-exact, then normalised."""
+    root = depth_dataset(tmp_path / "ds", n=1, width=320, height=240)
+    cfg = depth_config(tiny_config())  # min_size 128: both downscale 320x240
+    loaded, _ = KeypointDataset(root, short_side=cfg.model.min_size, input_channels=4)[0]
+    frame = KeypointDataset(root, input_channels=4).samples[0].load_frame()
+    frame.depth_m[5:9, 100:140] = np.nan  # as a sensor's holes: no depth in both
+    torch.manual_seed(0)
+    det = Detector(build_model(cfg), cfg, torch.device("cpu"))
+    tensor = det._tensor(frame.color, frame.depth_m)
+    assert tensor.shape == loaded.shape == (4, 128, 171)
+    torch.testing.assert_close(tensor[:3], loaded[:3], atol=1.5 / 255, rtol=0)  # at most a rounding apart
+    depth_loaded = loaded[3].clone()
+    depth_loaded[2:5, 40:75] = tensor[3, 2:5, 40:75]  # the holes made above exist only in the frame given
+    assert torch.equal(tensor[3], depth_loaded)
+    assert (tensor[3, 3, 55:74] == DEPTH_INVALID).all()  # rows 5-9, columns 100-140 at 128/240
