@@ -218,6 +218,7 @@ def test_a_cycle_with_the_shipped_detector_logs_what_detected(sim_config, tmp_pa
     """The real detector in the cycle (no ground truth): the run_start line names its weights and
     inference settings, so a logged run can be judged and reproduced later."""
     config, base = sim_config
+    config = config.model_copy(update={"keypoints": config.keypoints.model_copy(update={"confirm_below_score": 0.85})})
     cell = build_cell(config, base, log_path=tmp_path / "cycles.jsonl", keypoint_source="detector", nodes=2,
                       arm=SimulatedArm("ur5e"))
     try:
@@ -229,7 +230,7 @@ def test_a_cycle_with_the_shipped_detector_logs_what_detected(sim_config, tmp_pa
     src = records[0]["keypoint_source"]
     assert src["source"] == "detector" and src["weights"].endswith("detector_light.pt") and src["config"] == "light"
     assert src["inference"]["flip_test"] is True and src["inference"]["depth_range_m"] == [0.3, 0.9]
-    assert src["confirm_below_score"] == config.keypoints.confirm_below_score == 0.85  # the cell's key reaches it
+    assert src["confirm_below_score"] == 0.85  # the configured key reaches the log
     view = records[1]["views"][0]
     assert view["detections"] and all(d["source"] == "detector" for d in view["detections"])
     # the detector finds this node as the ground truth does, and the cut lands on its true peduncle

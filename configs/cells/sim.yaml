@@ -17,11 +17,11 @@ keypoints:
   source: detector          # or ground_truth (the scene's truth: an oracle for benchmarks and tests)
   weights: models/detector_light.pt  # the shipped light model; a run folder works too; local files only
   min_score: 0.5
-  confirm_below_score: 0.85  # a trusted view scored below this is cut on only once another trusted view agrees, or a
-                             # confident one replaces it; else the node is not cut. Chosen on the logged cycles of
-                             # rows 100-111 and 200-211 (no longer held out for it): 8 of their 9 cuts out of
-                             # tolerance came from views scored in [0.50, 0.85), and so did 47 of the 531 good cuts
-                             # (these now need another view; what that costs in yield is not measured yet)
+  confirm_below_score: null  # off. When set (e.g. 0.85), a trusted view scored below it is cut on only once another
+                             # trusted view agrees, or a confident one replaces it; else the node is not cut. 0.85 came
+                             # from the logged cycles of rows 100-111 and 200-211 (8 of their 9 cuts out of tolerance
+                             # came from views scored in [0.50, 0.85), and so did 47 of the 531 good cuts); it stays off
+                             # until bench harvest measures it on rows no setting was chosen on (issue 18)
 perception:
   method: improved
   max_residual_mm: 4.0
