@@ -102,12 +102,15 @@ class URRTDEStreaming(URRTDELink):
         last_ts = r.getTimestamp()
         last_change = perf()
         stale_max = 0.0  # the longest wait for a new state package [s]
+        prev_t0 = last_change
+        cycle_max = 0.0  # the longest time from one cycle's start to the next's [s]: the stream's own lateness
         self._servoing = True
 
         def cycle(q, label: str, first: bool = False) -> list:
             """One supervised servoJ cycle; returns the joint positions read back."""
-            nonlocal last_ts, last_change, stale_max
+            nonlocal last_ts, last_change, stale_max, prev_t0, cycle_max
             t0 = perf()
+            cycle_max, prev_t0 = max(cycle_max, t0 - prev_t0), t0
             # never send while the client's receive thread is reconnecting on its own: ur_rtde 1.6.5 then
             # reconnects from two threads at once and can crash the process
             if not (c.isConnected() and r.isConnected()):
@@ -166,4 +169,4 @@ class URRTDEStreaming(URRTDELink):
                              f"(> {SETTLED_RAD} rad) after holding it for {held_s:.3f} s of controller time "
                              f"({wall_s:.2f} s of ours; the hold ended at {bound}); the robot was stopped")
         return StreamReport(dt, arr, actual, lateness, missed, self.deadline_tolerance_s, final,
-                            extra={"longest_state_gap_s": stale_max})
+                            extra={"longest_state_gap_s": stale_max, "longest_cycle_interval_s": cycle_max})

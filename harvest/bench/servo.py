@@ -84,8 +84,8 @@ def _figures(report, dt: float) -> dict:
         "lag_ms": lag * dt * 1e3,
         "tracking_max_after_lag_mrad": float(err_lag.max()) * 1e3,
         "final_error_mrad": report.final_error_rad * 1e3,
-        **({"longest_state_gap_ms": report.extra["longest_state_gap_s"] * 1e3}
-           if "longest_state_gap_s" in report.extra else {}),
+        **({f"{k[:-2]}_ms": report.extra[k] * 1e3 for k in ("longest_state_gap_s", "longest_cycle_interval_s")
+            if k in report.extra}),
     }
 
 
@@ -172,7 +172,7 @@ def run(args) -> BenchResult:
 
     table = Table(f"servoJ stream, {duration:g} s at 500 Hz (deadline tolerance {args.tolerance_ms:g} ms)",
                   ["scheduling", "path", "cycles", "missed", "missed %", ">1 ms", ">2 ms", "worst ms", "p99 ms",
-                   "drift ms", "state gap ms", "track max mrad", "track rms mrad", "lag ms", "max after lag",
+                   "drift ms", "state gap ms", "longest cycle ms", "track max mrad", "track rms mrad", "lag ms", "max after lag",
                    "final mrad"])
     passed = {}
     for label, r in results.items():
@@ -181,7 +181,8 @@ def run(args) -> BenchResult:
             f = r[key]
             table.add(label, name, f["cycles"], f["missed"], 100 * f["missed_share"], f["missed_over_1ms"],
                       f["missed_over_2ms"], f["worst_lateness_ms"], f["p99_lateness_ms"], f["drift_ms"],
-                      f.get("longest_state_gap_ms", float("nan")), f["tracking_max_mrad"], f["tracking_rms_mrad"],
+                      f.get("longest_state_gap_ms", float("nan")), f.get("longest_cycle_interval_ms", float("nan")),
+                      f["tracking_max_mrad"], f["tracking_rms_mrad"],
                       f["lag_ms"], f["tracking_max_after_lag_mrad"], f["final_error_mrad"])
         passed[f"<= 0.5 % missed 2 ms deadlines through URRTDEArm ({label})"] = r["urrtde"]["missed_share"] <= 0.005
         passed[f"<= 0.5 % missed 2 ms deadlines through IsolatedURArm ({label})"] = \
@@ -196,7 +197,9 @@ def run(args) -> BenchResult:
                  "same run, same machine, same scheduling class",
         notes=notes + [
             f"URRTDEArm and IsolatedURArm with the budgets of each class (harvest.arm.realtime): {budgets}",
-            "state gap: the longest wait for a new state package the stream saw (the jitter the budgets come from)",
+            "state gap: the longest wait for a new state package the stream saw (the jitter the budgets come from); "
+            "longest cycle: the longest time from one cycle's start to the next (the stream's own lateness: a "
+            "state gap over the stall timeout can only span such a late cycle)",
             "tracking error: largest joint error of actual vs commanded position per cycle; 'after lag' "
             "removes the constant servo lag (lookahead 0.1 s, gain 300)",
             "the emulator runs in its own process, as a controller would; its 500 Hz loop shares the CPUs"],
