@@ -20,8 +20,9 @@ keypoints:
   confirm_below_score: null  # off. When set (e.g. 0.85), a trusted view scored below it is cut on only once another
                              # trusted view agrees, or a confident one replaces it; else the node is not cut. 0.85 came
                              # from the logged cycles of rows 100-111 and 200-211 (8 of their 9 cuts out of tolerance
-                             # came from views scored in [0.50, 0.85), and so did 47 of the 531 good cuts); it stays off
-                             # until bench harvest measures it on rows no setting was chosen on (issue 18)
+                             # came from views scored in [0.50, 0.85)); on rows 300-305, never used to choose anything,
+                             # it cut 131 of 147 nodes within tolerance against 134 with it off, and the same one cut
+                             # out of tolerance (bench harvest, session 16): off
 perception:
   method: improved
   max_residual_mm: 4.0
