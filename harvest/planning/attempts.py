@@ -35,8 +35,7 @@ def probe_sample(seg: Segment, checker, k: int) -> CheckFailure | None:
         return None
 
     def first_collision() -> CheckFailure | None:
-        sc = segment_collisions(seg, checker, upto=k + 1)
-        return None if sc.ok else CheckFailure(Check.COLLISION, sc.message, sc.blocker, (seg.name,))
+        return segment_collisions(seg, checker, upto=k + 1).failure(seg.name)
 
     return CheckFailure(Check.COLLISION, f"{seg.name} sample {k} (t={seg.t[k]:.3f} s into it): {pair} closer than "
                         f"{checker.min_clearance * 1e3:.1f} mm", pair_blocker(pair), (seg.name,), exact=first_collision)

@@ -129,6 +129,10 @@ class SegmentCheck:
     """what the failure names (the obstacle of the colliding pair; for the swept volume, the stem
     or truss only), None when it passes"""
 
+    def failure(self, segment: str) -> CheckFailure | None:
+        """The collision of segment ``segment`` as a :class:`CheckFailure`, None when it passed."""
+        return None if self.ok else CheckFailure(Check.COLLISION, self.message, self.blocker, (segment,))
+
 
 def segment_collisions(seg, checker, from_end: bool = False, swept_cache: dict | None = None,
                        upto: int | None = None) -> SegmentCheck:

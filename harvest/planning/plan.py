@@ -283,12 +283,12 @@ class Planner:
                         if head.ok:
                             return failed  # (the first collision is past half-way, at or before sample k)
                         stats["where"] = head.where  # the complete check's first collision
-                        return CheckFailure(Check.COLLISION, head.message, head.blocker, (seg.name,))
+                        return head.failure(seg.name)
                 sc = segment_collisions(seg, checker, from_end, swept_cache)
                 stats["where"] = sc.where
                 stats["checks"] += sc.checks
                 if not sc.ok:
-                    return CheckFailure(Check.COLLISION, sc.message, sc.blocker, (seg.name,))
+                    return sc.failure(seg.name)
                 cleared.append((seg, sc.min_clearance_m, sc.closest_pair))
                 return None
             finally:

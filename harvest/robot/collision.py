@@ -307,9 +307,7 @@ class CollisionChecker(MotionBounds, ToolClearance):
                     j = i + 1
                 certified[c] = j
             low = min(certified)
-            if stop is not None and low >= stop:
-                return PathCheck(True, -1, checks, best, self._pair_name(*best_at) if best_at else "")
-            if low >= last and i == last:
+            if (stop is not None and low >= stop) or (low >= last and i == last):
                 return PathCheck(True, -1, checks, best, self._pair_name(*best_at) if best_at else "")
             i = min(max(low, i + 1), last)
 
