@@ -125,7 +125,10 @@ def test_approach_probes_change_no_decision(robot, monkeypatch):
 
     real = plan_module.segment_collisions
     monkeypatch.setattr(plan_module, "segment_collisions", segment_collisions)
-    fast, plain = Planner(robot), Planner(robot)
+    # (without the screen, which orders most colliding approaches after the free ones: the
+    # probes' fallbacks are exercised more often, on the same nodes)
+    settings = plan_module.PlanSettings(screen_fractions=())
+    fast, plain = Planner(robot, settings), Planner(robot, settings)
     plain.probe_joint_moves = False
     plans = _same_plans(fast, plain, robot, seed=6, nodes=120, failure=_named)
     retried = sum(p.timings_ms["candidates"] > 1 or p.through_speed_m_s == 0 for _, p in plans)

@@ -21,6 +21,11 @@ overshoot) is rebuilt stopping there; if that fails too, the next-best cut pose 
 150 mm one, a via pose on its approach axis). The retreat is the cut stroke travelled
 backwards (same IK knots, same swept volume).
 
+The cuts are tried in the search's order, except that a cut whose straight joint-space line
+from the start configuration to its pre-cut configuration crosses the plant (measured at
+``screen_fractions`` of the way) is tried after the others: its approach most likely does too
+(:meth:`Planner.screened_out`). A longer-stroke variant whose line crosses it is not tried.
+
 Cheap rejections come first: before the complete collision check of an approach (or of a
 stopping drop move) a few samples are measured where a collision is likely (half-way, then
 60-80 % of the way; where the previous attempt collided). A colliding sample fails the
@@ -99,8 +104,15 @@ class PlanSettings:
     through one fails a check"""
     max_trajectory_attempts: int = 5
     """cycles built and checked per plan at most (cut poses and their longer strokes together)"""
+    screen_fractions: tuple = (0.5, 0.6, 0.7)
+    """where (fractions of the way) the straight joint-space line from the start to a cut's
+    pre-cut configuration is measured before any trajectory is built through it; a cut whose
+    line comes closer than the clearance there is tried after the others among the
+    ``max_cut_candidates`` (:meth:`Planner.screened_out`). On bench plan's nodes such a line
+    marked 70 % of the approaches that collided and 1.3 % of those that did not (at 0.5, 0.6
+    and 0.7: 87 % and 3.5 %). (): the search's order alone"""
     longer_stroke_candidates: int = 2
-    """the first this many cut poses are tried again with the full stroke when a joint move
+    """the first this many cut poses (in the search's order) are tried again with the full stroke when a joint move
     through the plant collided (a via pose on the approach axis)"""
     cut: CutSettings = field(default_factory=CutSettings)
 
@@ -179,16 +191,33 @@ class Planner:
         last: CheckFailure | None = None  # the last cycle's failure
         cuts = iter_cut_poses(node, q_start, self.solver, self.checker, s.cut, tried)
         timings["cut_pose_ms"] = 0.0
+        search = {"drawn": 0, "screened": 0, "exhausted": False}
+
+        def candidates():
+            """(rank, cut) in the order they are tried: the first ``max_cut_candidates`` of the
+            search, those whose screen is free first (:meth:`screened_out`), then the others."""
+            later = []
+            while search["drawn"] < s.max_cut_candidates:
+                t_c = time.perf_counter()
+                cut = next(cuts, None)
+                timings["cut_pose_ms"] += (time.perf_counter() - t_c) * 1e3
+                if cut is None:
+                    search["exhausted"] = True
+                    break
+                rank = search["drawn"]
+                search["drawn"] += 1
+                if self.screened_out(q_start, cut):
+                    search["screened"] += 1
+                    later.append((rank, cut))
+                    continue
+                yield rank, cut
+            yield from later
+
         attempts = 0
-        for attempt in range(s.max_cut_candidates):
-            t_c = time.perf_counter()
-            cut = next(cuts, None)
-            timings["cut_pose_ms"] += (time.perf_counter() - t_c) * 1e3
-            if cut is None:
-                break
+        for rank, cut in candidates():
             plan = None
-            for k, variant in enumerate(self._stroke_variants(cut)):
-                if attempts >= s.max_trajectory_attempts or (k > 0 and (attempt >= s.longer_stroke_candidates
+            for k, variant in enumerate(self._stroke_variants(cut, q_start)):
+                if attempts >= s.max_trajectory_attempts or (k > 0 and (rank >= s.longer_stroke_candidates
                                                                         or not longer_stroke_may_help(last))):
                     break  # (the longer stroke helps a joint move that sweeps through the plant, not a stroke)
                 attempts += 1
@@ -204,16 +233,27 @@ class Planner:
                 if attempts >= s.max_trajectory_attempts:
                     break
                 continue
-            plan.timings_ms["candidates"] = attempt + 1
+            plan.timings_ms["candidates"] = search["drawn"]
+            plan.timings_ms["screened"] = search["screened"]
             plan.timings_ms["total_ms"] = (time.perf_counter() - t0) * 1e3
             return plan
         if last is None:
             raise _failure(node, tried)
         err = last.complete().error()  # (the pair the complete check names, not a probe's)
-        raise type(err)(f"{err} (after {s.max_cut_candidates if cut is not None else 'all'} feasible cut poses)",
+        raise type(err)(f"{err} (after {'all' if search['exhausted'] else s.max_cut_candidates} feasible cut poses)",
                         blocker=err.blocker, cause=err.cause)
 
-    def _stroke_variants(self, cut: CutPose):
+    def screened_out(self, q_start, cut: CutPose) -> bool:
+        """Whether the straight joint-space line from ``q_start`` to the cut's pre-cut
+        configuration comes closer than the clearance at any of ``screen_fractions`` of the way:
+        its approach then most likely sweeps through the plant, and the cut is tried after those
+        whose line is free. A screen only orders the cuts: every trajectory is checked completely."""
+        q_pre = cut.q_pre_cut
+        clearance = self.checker.min_clearance
+        return any(self.checker.min_distance(q_start + f * (q_pre - q_start))[0] < clearance
+                   for f in self.settings.screen_fractions)
+
+    def _stroke_variants(self, cut: CutPose, q_start):
         """The cut as planned, then (when its stroke is one of the short ones) the same cut with
         the full ``approach_distance_m`` stroke: a via pose on the approach axis, for joint moves
         that sweep the cutter through the stem or truss near the plant."""
@@ -223,7 +263,9 @@ class Planner:
         stroke = float(np.linalg.norm(cut.pre_cut.translation - cut.cut.translation))
         if stroke < full - 1e-9 and c.retreat_distance_m == full:
             longer = with_stroke(cut, full, self.solver, self.checker, c.max_stroke_joint_change_rad)
-            if longer is not None:
+            # (where the straight line to its pre-cut pose crosses the plant too, the via pose
+            # does not take the approach round it: not tried)
+            if longer is not None and not self.screened_out(q_start, longer):
                 yield longer
 
     def drop_candidates(self, q_retreat, q_drop, q_next) -> list:
