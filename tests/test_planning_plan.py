@@ -136,6 +136,53 @@ def test_approach_probes_change_no_decision(robot, monkeypatch):
     assert True in heads and False in heads  # both outcomes of the first-half check (seed 6: nodes 62, 78)
 
 
+def test_screen_orders_the_cuts_and_saves_trajectories(robot):
+    """The screen (a cut whose straight joint-space line to its pre-cut pose crosses the plant is
+    tried after the others, PlanSettings.screen_fractions) plans at least as many random nodes as
+    the search's order alone, building and checking fewer cycles; where it put the first cut back,
+    that cut's line does cross the plant at one of the fractions, and every plan clears the
+    obstacles as before."""
+    from harvest.planning.cutpose import iter_cut_poses
+    from harvest.planning.plan import PlanSettings
+
+    def counting(planner):
+        calls = []
+        real = planner._plan_through
+
+        def wrapped(*args, **kwargs):
+            calls.append(args[1])
+            return real(*args, **kwargs)
+
+        planner._plan_through = wrapped
+        return calls
+
+    screened, plain = Planner(robot), Planner(robot, PlanSettings(screen_fractions=()))
+    built = {id(p): counting(p) for p in (screened, plain)}
+    rng = np.random.default_rng(0)
+    q0, q1 = scan_configuration(robot), drop_configuration(robot)
+    planned = {id(p): 0 for p in (screened, plain)}
+    put_back = 0
+    for _ in range(150):
+        node = synthetic_node(rng, robot)
+        for planner in (screened, plain):
+            try:
+                plan = planner.plan(node, q0, q1)
+            except PlanningError:
+                continue
+            planned[id(planner)] += 1
+            assert plan.report.ok and plan.report.min_clearance_m >= planner.checker.min_clearance
+            if planner is screened and plan.timings_ms["screened"] > 0:
+                planner.set_scene(node)
+                first = next(iter_cut_poses(node, q0, planner.solver, planner.checker, planner.settings.cut))
+                if first.rotation_deg != plan.cut_pose.rotation_deg or first.cut_distance_m != plan.cut_pose.cut_distance_m:
+                    put_back += 1
+                    line = [q0 + f * (first.q_pre_cut - q0) for f in planner.settings.screen_fractions]
+                    assert min(planner.checker.min_distance(q)[0] for q in line) < planner.checker.min_clearance
+    assert planned[id(screened)] >= planned[id(plain)]
+    assert put_back >= 5  # (seed 0: 15)
+    assert len(built[id(screened)]) < 0.92 * len(built[id(plain)])  # (seed 0: 159 against 182)
+
+
 def test_approach_probes_change_no_decision_with_a_drop_window_and_the_way_on(robot):
     """As above with the sim cell's drop window and a next configuration: several drop candidates per
     node, the retreat built once per through speed and reused across them (the cache), and a limit
