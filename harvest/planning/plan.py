@@ -108,9 +108,11 @@ class PlanSettings:
     """where (fractions of the way) the straight joint-space line from the start to a cut's
     pre-cut configuration is measured before any trajectory is built through it; a cut whose
     line comes closer than the clearance there is tried after the others among the
-    ``max_cut_candidates`` (:meth:`Planner.screened_out`). On bench plan's nodes such a line
-    marked 70 % of the approaches that collided and 1.3 % of those that did not (at 0.5, 0.6
-    and 0.7: 87 % and 3.5 %). (): the search's order alone"""
+    ``max_cut_candidates`` (:meth:`Planner.screened_out`), and a longer-stroke variant whose line
+    does is not tried. On bench plan's nodes (seed 0, session 17) the line at these fractions
+    marked 85 % of the first approaches that collided and 3.2 % of those that planned (at 0.5
+    and 0.6 alone: 65 % and 1.3 %), 86 % of the longer-stroke approaches that collided and none
+    of the 15 that planned. (): the search's order alone, every longer stroke tried"""
     longer_stroke_candidates: int = 2
     """the first this many cut poses (in the search's order) are tried again with the full stroke when a joint move
     through the plant collided (a via pose on the approach axis)"""
@@ -247,7 +249,8 @@ class Planner:
         """Whether the straight joint-space line from ``q_start`` to the cut's pre-cut
         configuration comes closer than the clearance at any of ``screen_fractions`` of the way:
         its approach then most likely sweeps through the plant, and the cut is tried after those
-        whose line is free. A screen only orders the cuts: every trajectory is checked completely."""
+        whose line is free (a longer-stroke variant is not tried). The screen decides only the
+        order and the variants: every trajectory is checked completely."""
         q_pre = cut.q_pre_cut
         clearance = self.checker.min_clearance
         return any(self.checker.min_distance(q_start + f * (q_pre - q_start))[0] < clearance
