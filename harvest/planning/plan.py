@@ -110,8 +110,8 @@ class PlanSettings:
     line comes closer than the clearance there is tried after the others among the
     ``max_cut_candidates`` (:meth:`Planner.screened_out`), and a longer-stroke variant whose line
     does is not tried. On bench plan's nodes (seed 0, session 17) the line at these fractions
-    marked 85 % of the first approaches that collided and 3.2 % of those that planned (at 0.5
-    and 0.6 alone: 65 % and 1.3 %), 86 % of the longer-stroke approaches that collided and none
+    marked 86 % of the first approaches that collided and 3.5 % of those that planned (at 0.5
+    and 0.6 alone: 65 % and 1.3 %), 89 % of the longer-stroke approaches that collided and none
     of the 15 that planned. (): the search's order alone, every longer stroke tried"""
     longer_stroke_candidates: int = 2
     """the first this many cut poses (in the search's order) are tried again with the full stroke when a joint move
