@@ -24,7 +24,7 @@ backwards (same IK knots, same swept volume).
 The cuts are tried in the search's order, except that a cut whose straight joint-space line
 from the start configuration to its pre-cut configuration crosses the plant (measured at
 ``screen_fractions`` of the way) is tried after the others: its approach most likely does too
-(:meth:`Planner.screened_out`). A longer-stroke variant whose line crosses it is not tried.
+(:mod:`harvest.planning.cut_order`). A longer-stroke variant whose line crosses it is not tried.
 
 Cheap rejections come first: before the complete collision check of an approach (or of a
 stopping drop move) a few samples are measured where a collision is likely (half-way, then
@@ -45,14 +45,16 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
+from functools import partial
 
 import numpy as np
 
 from harvest.planning.attempts import last_before_half, late_probes, longer_stroke_may_help, probe_sample, probes_near
 from harvest.planning.checks import check_trajectory, require_ok, seam_violation, segment_collisions, segment_limits_ok
 from harvest.planning.cut_geometry import NodeKeypoints
+from harvest.planning.cut_order import CutOrder, line_crosses, stroke_variants
 from harvest.planning.cut_search import CutPose, CutSettings
-from harvest.planning.cutpose import _failure, iter_cut_poses, with_stroke
+from harvest.planning.cutpose import _failure, iter_cut_poses
 from harvest.planning.cycle_plan import CyclePlan, concatenate
 from harvest.planning.errors import CollisionError, OutOfReachError, TrajectoryError
 from harvest.planning.ik import IKSolver
@@ -105,14 +107,9 @@ class PlanSettings:
     max_trajectory_attempts: int = 5
     """cycles built and checked per plan at most (cut poses and their longer strokes together)"""
     screen_fractions: tuple = (0.5, 0.6, 0.7)
-    """where (fractions of the way) the straight joint-space line from the start to a cut's
-    pre-cut configuration is measured before any trajectory is built through it; a cut whose
-    line comes closer than the clearance there is tried after the others among the
-    ``max_cut_candidates`` (:meth:`Planner.screened_out`), and a longer-stroke variant whose line
-    does is not tried. On bench plan's nodes (seed 0, session 17) the line at these fractions
-    marked 86 % of the first approaches that collided and 3.5 % of those that planned (at 0.5
-    and 0.6 alone: 65 % and 1.3 %), 89 % of the longer-stroke approaches that collided and none
-    of the 15 that planned. (): the search's order alone, every longer stroke tried"""
+    """where (fractions of the way) the straight joint-space line from the start to a cut's pre-cut
+    pose is measured: a cut whose line crosses the plant there is tried after the others, and such
+    a longer-stroke variant not at all (:mod:`harvest.planning.cut_order`). (): the search's order"""
     longer_stroke_candidates: int = 2
     """the first this many cut poses (in the search's order) are tried again with the full stroke when a joint move
     through the plant collided (a via pose on the approach axis)"""
@@ -192,33 +189,13 @@ class Planner:
         tried: list = []
         last: CheckFailure | None = None  # the last cycle's failure
         cuts = iter_cut_poses(node, q_start, self.solver, self.checker, s.cut, tried)
-        timings["cut_pose_ms"] = 0.0
-        search = {"drawn": 0, "screened": 0, "exhausted": False}
-
-        def candidates():
-            """(rank, cut) in the order they are tried: the first ``max_cut_candidates`` of the
-            search, those whose screen is free first (:meth:`screened_out`), then the others."""
-            later = []
-            while search["drawn"] < s.max_cut_candidates:
-                t_c = time.perf_counter()
-                cut = next(cuts, None)
-                timings["cut_pose_ms"] += (time.perf_counter() - t_c) * 1e3
-                if cut is None:
-                    search["exhausted"] = True
-                    break
-                rank = search["drawn"]
-                search["drawn"] += 1
-                if self.screened_out(q_start, cut):
-                    search["screened"] += 1
-                    later.append((rank, cut))
-                    continue
-                yield rank, cut
-            yield from later
-
+        crosses = partial(self.screened_out, q_start)  # (cut -> its line crosses the plant)
+        order = CutOrder(cuts, s.max_cut_candidates, crosses, timings)
         attempts = 0
-        for rank, cut in candidates():
+        for rank, cut in order:
             plan = None
-            for k, variant in enumerate(self._stroke_variants(cut, q_start)):
+            variants = stroke_variants(cut, s.cut, self.solver, self.checker, crosses)
+            for k, variant in enumerate(variants):
                 if attempts >= s.max_trajectory_attempts or (k > 0 and (rank >= s.longer_stroke_candidates
                                                                         or not longer_stroke_may_help(last))):
                     break  # (the longer stroke helps a joint move that sweeps through the plant, not a stroke)
@@ -235,41 +212,20 @@ class Planner:
                 if attempts >= s.max_trajectory_attempts:
                     break
                 continue
-            plan.timings_ms["candidates"] = search["drawn"]
-            plan.timings_ms["screened"] = search["screened"]
+            plan.timings_ms["candidates"], plan.timings_ms["screened"] = order.drawn, order.screened
             plan.timings_ms["total_ms"] = (time.perf_counter() - t0) * 1e3
             return plan
         if last is None:
             raise _failure(node, tried)
         err = last.complete().error()  # (the pair the complete check names, not a probe's)
-        raise type(err)(f"{err} (after {'all' if search['exhausted'] else s.max_cut_candidates} feasible cut poses)",
+        raise type(err)(f"{err} (after {'all' if order.exhausted else s.max_cut_candidates} feasible cut poses)",
                         blocker=err.blocker, cause=err.cause)
 
     def screened_out(self, q_start, cut: CutPose) -> bool:
-        """Whether the straight joint-space line from ``q_start`` to the cut's pre-cut
-        configuration comes closer than the clearance at any of ``screen_fractions`` of the way:
-        its approach then most likely sweeps through the plant, and the cut is tried after those
-        whose line is free (a longer-stroke variant is not tried). The screen decides only the
-        order and the variants: every trajectory is checked completely."""
-        q_pre = cut.q_pre_cut
-        clearance = self.checker.min_clearance
-        return any(self.checker.min_distance(q_start + f * (q_pre - q_start))[0] < clearance
-                   for f in self.settings.screen_fractions)
-
-    def _stroke_variants(self, cut: CutPose, q_start):
-        """The cut as planned, then (when its stroke is one of the short ones) the same cut with
-        the full ``approach_distance_m`` stroke: a via pose on the approach axis, for joint moves
-        that sweep the cutter through the stem or truss near the plant."""
-        yield cut
-        c = self.settings.cut
-        full = c.approach_distance_m
-        stroke = float(np.linalg.norm(cut.pre_cut.translation - cut.cut.translation))
-        if stroke < full - 1e-9 and c.retreat_distance_m == full:
-            longer = with_stroke(cut, full, self.solver, self.checker, c.max_stroke_joint_change_rad)
-            # (where the straight line to its pre-cut pose crosses the plant too, the via pose
-            # does not take the approach round it: not tried)
-            if longer is not None and not self.screened_out(q_start, longer):
-                yield longer
+        """Whether the straight joint-space line from ``q_start`` to the cut's pre-cut pose crosses
+        the plant at ``screen_fractions`` of the way (:func:`line_crosses`): the cut is then tried
+        after the others, and a longer-stroke variant not at all."""
+        return line_crosses(self.checker, q_start, cut.q_pre_cut, self.settings.screen_fractions)
 
     def drop_candidates(self, q_retreat, q_drop, q_next) -> list:
         """Drop configurations to try, best first (:func:`harvest.planning.workspace.drop_candidates`)."""
