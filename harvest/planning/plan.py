@@ -111,8 +111,8 @@ class PlanSettings:
     pose is measured: a cut whose line crosses the plant there is tried after the others, and such
     a longer-stroke variant not at all (:mod:`harvest.planning.cut_order`). (): the search's order"""
     longer_stroke_candidates: int = 2
-    """the first this many cut poses (in the search's order) are tried again with the full stroke when a joint move
-    through the plant collided (a via pose on the approach axis)"""
+    """the first this many cut poses (in the search's order) are tried again with the full stroke
+    when a joint move through the plant collided (a via pose on the approach axis)"""
     cut: CutSettings = field(default_factory=CutSettings)
 
 
