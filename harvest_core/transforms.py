@@ -15,6 +15,8 @@ import numpy as np
 from harvest_core.errors import InputError
 
 _ORTHO_TOL = 1e-6
+_EYE3 = np.eye(3)
+_LAST_ROW = np.array([0.0, 0.0, 0.0, 1.0])
 _SCIPY: tuple = ()
 
 
@@ -155,9 +157,10 @@ class Transform:
             raise InputError(f"rotation must be 3x3, got shape {r.shape}")
         if t.shape != (3,):
             raise InputError(f"translation must have shape (3,), got {t.shape}")
-        if not (np.all(np.isfinite(r)) and np.all(np.isfinite(t))):
+        # (array methods and a constant identity: this runs for every pose the planner makes)
+        if not (np.isfinite(r).all() and np.isfinite(t).all()):
             raise InputError("transform contains NaN or infinity")
-        if np.abs(r.T @ r - np.eye(3)).max() > _ORTHO_TOL or np.linalg.det(r) < 0:
+        if np.abs(r.T @ r - _EYE3).max() > _ORTHO_TOL or np.linalg.det(r) < 0:
             raise InputError(
                 "rotation is not a proper orthonormal matrix; use "
                 "Transform.from_matrix(m, orthonormalize=True) to project it"
@@ -179,7 +182,7 @@ class Transform:
         m = np.asarray(matrix, dtype=float)
         if m.shape != (4, 4):
             raise InputError(f"homogeneous matrix must be 4x4, got shape {m.shape}")
-        if not np.allclose(m[3], [0, 0, 0, 1], atol=1e-9):
+        if not (np.abs(m[3] - _LAST_ROW) <= 1e-9 + 1e-5 * np.abs(_LAST_ROW)).all():  # (np.allclose's test)
             raise InputError(f"last row of a homogeneous matrix must be [0 0 0 1], got {m[3]}")
         r = project_to_rotation(m[:3, :3]) if orthonormalize else m[:3, :3]
         return cls(r, m[:3, 3])
@@ -284,10 +287,10 @@ class Transform:
         )
 
     def almost_equal(self, other: Transform, atol: float = 1e-9) -> bool:
-        return bool(
-            np.allclose(self.rotation, other.rotation, atol=atol)
-            and np.allclose(self.translation, other.translation, atol=atol)
-        )
+        # np.allclose's test (rtol 1e-5) without its overhead: the values are finite (checked)
+        return bool((np.abs(self.rotation - other.rotation) <= atol + 1e-5 * np.abs(other.rotation)).all()
+                    and (np.abs(self.translation - other.translation)
+                         <= atol + 1e-5 * np.abs(other.translation)).all())
 
     def __repr__(self) -> str:
         t = ", ".join(f"{v:.4f}" for v in self.translation)

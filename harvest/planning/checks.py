@@ -210,9 +210,9 @@ def seam_violation(a, b, limits: JointLimits, dt: float) -> CheckFailure | None:
 def segment_limits_ok(seg, limits: JointLimits) -> bool:
     """Vectorised position/velocity/acceleration check of one segment's samples."""
     q, qd, qdd = seg.q, seg.qd, seg.qdd
-    return bool(np.all(q >= limits.lower) and np.all(q <= limits.upper)
-                and np.all(np.abs(qd) <= limits.velocity * (1 + REL_TOL))
-                and np.all(np.abs(qdd) <= limits.acceleration * (1 + REL_TOL)))
+    return bool((q >= limits.lower).all() and (q <= limits.upper).all()
+                and (np.abs(qd) <= limits.velocity * (1 + REL_TOL)).all()
+                and (np.abs(qdd) <= limits.acceleration * (1 + REL_TOL)).all())
 
 
 def require_ok(report: CheckReport, what: str = "trajectory") -> CheckReport:

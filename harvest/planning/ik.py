@@ -67,7 +67,7 @@ def _as_matrix(target) -> np.ndarray:
     if isinstance(target, Transform):
         return target.as_matrix()
     m = np.asarray(target, dtype=float)
-    if m.shape != (4, 4) or not np.all(np.isfinite(m)):
+    if m.shape != (4, 4) or not np.isfinite(m).all():
         raise InputError(f"IK target must be a Transform or a finite 4x4 matrix, got shape {m.shape}")
     return m
 
@@ -156,7 +156,7 @@ def wrap_near(q: np.ndarray, seed: np.ndarray, lower: np.ndarray, upper: np.ndar
     w = q + TWO_PI * k
     w = np.where(w > upper, w - TWO_PI, w)
     w = np.where(w < lower, w + TWO_PI, w)
-    ok = np.all((w >= lower - 1e-12) & (w <= upper + 1e-12), axis=1)
+    ok = ((w >= lower - 1e-12) & (w <= upper + 1e-12)).all(axis=1)
     return w, ok
 
 
@@ -195,9 +195,12 @@ class IKSolver:
 
     def candidates(self, target, seed) -> tuple[np.ndarray, np.ndarray, int]:
         """(solutions within limits sorted nearest-first (k, 6), their distances, branches found)."""
-        m = _as_matrix(target)
+        return self._candidates(_as_matrix(target), seed)
+
+    def _candidates(self, m: np.ndarray, seed) -> tuple[np.ndarray, np.ndarray, int]:
+        """:meth:`candidates` for a checked 4x4 ``m`` (:meth:`solve` checked it already)."""
         seed = np.asarray(seed, dtype=float)
-        if seed.shape != (6,) or not np.all(np.isfinite(seed)):
+        if seed.shape != (6,) or not np.isfinite(seed).all():
             raise InputError(f"IK seed must be 6 finite joint values [rad], got {seed}")
         raw = ur_ik_flange(m @ self._X_K_T, self.d, self.a, theta6_if_singular=float(seed[5]))
         if len(raw) == 0:
@@ -213,7 +216,7 @@ class IKSolver:
         import pinocchio as pin
 
         m = _as_matrix(target)
-        qs, dists, found = self.candidates(m, seed)
+        qs, dists, found = self._candidates(m, seed)
         if found == 0:
             p = m[:3, 3]
             raise OutOfReachError(

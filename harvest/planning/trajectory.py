@@ -119,8 +119,8 @@ def _sample(traj, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.nda
     np.cumsum(durations, axis=1, out=starts[:, 1:])
     flat = np.empty((dof, n + 1), dtype=np.intp)
     for d in range(dof):
-        flat[d] = np.searchsorted(starts[d], t, side="right")
-    np.clip(flat, 1, 7, out=flat)
+        flat[d] = starts[d].searchsorted(t, side="right")
+    flat.clip(1, 7, out=flat)
     flat += np.arange(-1, 7 * dof - 1, 7)[:, None]  # phase k of joint d -> 7 d + k
     tau = np.minimum(t - starts[:, :7].ravel().take(flat), durations.ravel().take(flat))
     j = np.array([p.j for p in profiles]).ravel().take(flat)
@@ -186,7 +186,7 @@ class NaturalCubic:
         x = np.asarray(x, float)
         scalar = x.ndim == 0
         x = np.atleast_1d(x)
-        k = np.clip(np.searchsorted(self.s, x, side="right") - 1, 0, len(self.s) - 2)
+        k = (self.s.searchsorted(x, side="right") - 1).clip(0, len(self.s) - 2)
         h = self.h[k][:, None]
         a = (self.s[k + 1][:, None] - x[:, None]) / h  # weight of the left knot
         b = 1.0 - a
@@ -205,7 +205,7 @@ class NaturalCubic:
         """(q, q', q'') at the points ``x`` (1-D), the same values as ``self(x, 0..2)``: the knot
         interval and weights are found once (a stroke evaluates all three at every sample)."""
         x = np.asarray(x, float)
-        k = np.clip(np.searchsorted(self.s, x, side="right") - 1, 0, len(self.s) - 2)
+        k = (self.s.searchsorted(x, side="right") - 1).clip(0, len(self.s) - 2)
         h = self.h[k][:, None]
         a = (self.s[k + 1][:, None] - x[:, None]) / h
         b = 1.0 - a
@@ -308,7 +308,7 @@ def line_move(name: str, path: LinePath, limits: JointLimits, dt: float = 0.002,
     for _attempt in range(6):
         traj = _calculate(1, dt, [0.0], [path.length], [s_dot0], [s_dot1], [vs], [as_], [js])
         t, s, sd, sdd = _sample(traj, dt)
-        s, sd, sdd = np.clip(s[:, 0], 0.0, path.length), sd[:, 0], sdd[:, 0]
+        s, sd, sdd = s[:, 0].clip(0.0, path.length), sd[:, 0], sdd[:, 0]
         q, d1, d2 = path.spline.all_derivatives(s)
         qd = d1 * sd[:, None]
         qdd = d2 * (sd**2)[:, None] + d1 * sdd[:, None]

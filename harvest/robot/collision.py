@@ -30,7 +30,10 @@ sample where any class could have used up its margin. Checks are never skipped b
 bound, and never placed closer than it needs (dense checking of every 2 ms sample costs
 several times more, measured in ``harvest bench plan``). Where a margin does not reach the
 next sample, the advancement continues along the straight joint-space step between the
-two samples, so the motion between samples is covered too.
+two samples, so the motion between samples is covered too. Where the cutter crawls past an
+obstacle (a margin of a sample or two), the cutter and wrist 3 are bounded as one rigid body as
+well, from their actual twist (:meth:`CollisionChecker.rigid_tool_steps`: the joints' motions
+partly cancel there, and the per-joint bound is ~4-8x the tool's real motion).
 
 Straight strokes move the cutter rigidly at constant orientation: for those the cutter's
 pairs are instead covered by :meth:`CollisionChecker.swept_tool_clearance`, an exact lower
@@ -59,6 +62,12 @@ from harvest_core.errors import InputError
 # the obstacle shapes live in harvest.robot.obstacles; they stay importable from here
 __all__ = ["Box", "CollisionChecker", "Cylinder", "Floor", "Obstacle", "PathCheck", "Sphere", "pair_parts",
            "set_obstacle_pose"]
+
+
+RIGID_CRAWL = 2
+"""the tool class certifying at most this many samples ahead starts the rigid-body bound"""
+RIGID_WINDOW = 96
+"""samples it covers then (each time)"""
 
 
 @dataclass(frozen=True)
@@ -227,7 +236,7 @@ class CollisionChecker(MotionBounds, ToolClearance):
         # (per group rows: a max over 2-5 rows of length n is ~5x faster in numpy than over
         # n rows of 2-5; same values, the same cumulative sums, so the same windows)
         rows = np.ascontiguousarray(steps.T)
-        tool_col = rows[6:].max(axis=0)
+        tool_col = rows[6:8].max(axis=0)  # (wrist 3 and the cutter)
         if tool_steps is not None:
             ts = np.asarray(tool_steps, float)
             tool_col = np.where(np.isfinite(ts), np.minimum(ts, tool_col), tool_col)
@@ -258,6 +267,14 @@ class CollisionChecker(MotionBounds, ToolClearance):
         cols = [col for _gm, _gd, col in classes]
         results = [gd.distanceResults for _gm, gd, _col in classes]
         nc = len(classes)
+        # where the tool class crawls (a margin of a sample or two: the cutter passing close to
+        # the stem), the next RIGID_WINDOW steps get the tool's rigid-body bound too
+        # (rigid_tool_steps: ~0.2 ms for them, worth it only there; a smaller valid bound ahead
+        # of the certified windows leaves the check complete)
+        tool_gm = self._class_models.get("tool", (None,))[0]
+        use_rigid = not skip_tool and self.rigid_tool_bound and self._rigid_tool is not None
+        tool_class = next((c for c, (gm, _gd, _col) in enumerate(classes) if gm is tool_gm), -1) if use_rigid else -1
+        rigid_upto = 0  # (the samples before have the rigid-body bound already)
         certified = [-1] * nc  # last sample index each class has certified
         checks, best, best_at = 0, np.inf, None
         last = n - 1
@@ -283,6 +300,11 @@ class CollisionChecker(MotionBounds, ToolClearance):
                     continue
                 col = cols[c]
                 j = bisect_right(col, col[i] + dist - clearance) - 1
+                if c == tool_class and j <= i + RIGID_CRAWL and i >= rigid_upto:
+                    rigid_upto = min(i + RIGID_WINDOW, last)
+                    tool_col[i:rigid_upto] = np.minimum(tool_col[i:rigid_upto], self.rigid_tool_steps(qs[i:rigid_upto + 1]))
+                    col[i + 1:] = (col[i] + np.cumsum(tool_col[i:])).tolist()
+                    j = bisect_right(col, col[i] + dist - clearance) - 1
                 if j <= i:
                     # the margin does not reach the next sample: advance along the straight
                     # joint-space step between the two samples

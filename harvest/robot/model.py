@@ -54,7 +54,7 @@ class JointLimits:
 
     def within(self, q, tol: float = 0.0) -> bool:
         q = np.asarray(q, dtype=float)
-        return bool(np.all(q >= self.lower - tol) and np.all(q <= self.upper + tol))
+        return bool((q >= self.lower - tol).all() and (q <= self.upper + tol).all())
 
     def fd_acceleration_excess(self, q, dt: float) -> tuple[int, int, float] | None:
         """The first (step ``i``, joint ``j``, acceleration [rad/s^2]) where the second difference
@@ -163,7 +163,7 @@ class RobotModel:
         arr = np.asarray(q, dtype=float)
         if arr.shape != (self.dof,):
             raise InputError(f"joint vector must have {self.dof} values [rad], got shape {arr.shape}")
-        if not np.all(np.isfinite(arr)):
+        if not np.isfinite(arr).all():
             raise InputError(f"joint vector contains NaN or infinity: {arr.tolist()}")
         return arr
 

@@ -133,6 +133,23 @@ class MotionBounds:
             for j in range(k):
                 U[k, j] = R_ext[k]
         self._after = U.reshape(6, 66)
+        self._origin_terms_soa = self._origin_terms[..., None]  # (3, 6, 4, 4, 1): the sample axis last
+        # the tool (wrist 3 and the cutter: every part of groups >= 6 hangs on joint 6) as one
+        # rigid body for :meth:`rigid_tool_steps`: a centre c in joint 6's frame, the radius r
+        # of every tool point around it, and D[j] >= |c - o_j| in every configuration (the
+        # chain of constant joint-origin offsets from joint j + 1 to joint 6, then to c)
+        tool = self._key_group >= 6
+        self._rigid_tool = None
+        if tool.any() and np.all(self._key_joint[tool] == 5):
+            pts = self._key_local[tool, :3]
+            c = (pts.min(axis=0) + pts.max(axis=0)) / 2
+            r = float(np.max(np.linalg.norm(pts - c, axis=1) + self._key_radius[tool]))
+            links = np.linalg.norm(origins[:, :3, 3], axis=1)  # |o_k - o_(k-1)|
+            D = np.array([links[j + 1:].sum() for j in range(6)]) + float(np.linalg.norm(c))
+            self._rigid_tool = (np.append(c, 1.0), r, D)
+        self.rigid_tool_bound = True
+        """bound the tool's motion in joint moves as a rigid body's too (:meth:`rigid_tool_steps`;
+        False: the per-joint bounds alone, for tests)"""
         self.configuration_bound = True
         """use the configuration-dependent motion bound (False: the constant ``group_reach`` one
         alone; both are complete, the test compares them)"""
@@ -231,3 +248,55 @@ class MotionBounds:
         pad[:n] = dq
         config = (pad.reshape(nc, S, 6) @ rho).reshape(nc * S, 11)[:n]
         return np.minimum(steps, config)
+
+    def rigid_tool_steps(self, qs) -> np.ndarray:
+        """(n - 1,) [m]: for each straight joint-space step between rows of ``qs`` (n, 6), a
+        bound on how far any point of the tool (wrist 3 and the cutter, rigid on joint 6) moves
+        during it, from the tool's actual twist at the step's two ends. Where joints turn
+        against each other (the shoulder, elbow and wrist 1 axes are parallel) the tool moves
+        much less than the per-joint bound ``sum_j r_j |dq_j|`` says: ~4-8x less on the
+        approaches that pass close to the stem, where the path check needs most queries.
+
+        *Claim.* Along step s (q(t) = q_s + t dq, t in [0, 1]), with z_j, o_j joint j's axis
+        and origin, c the tool's centre and r its radius (``_rigid_tool``), the tool's twist
+        is w(t) = sum_j dq_j z_j and v(t) = sum_j dq_j z_j x (c - o_j), and no tool point
+        moves more than (f(0) + f(1) + G) / 2 with f = |v| + r |w| and
+        G = B + r A, A = sum_j |dq_j| S_j, B = sum_j |dq_j| (2 D_j S_j + sum_(k >= j) |dq_k| D_k),
+        S_j = sum_(k < j) |dq_k|.
+
+        *Proof.* A point x of the rigid tool moves with speed |v + w x (x - c)| <= f(t). The
+        joints before j turn z_j: |dz_j/dt| <= S_j, so |dw/dt| <= A. d/dt of z_j x (c - o_j)
+        is dz_j/dt x (c - o_j) + z_j x (dc/dt - do_j/dt), and c's velocity relative to o_j is
+        sum_(k < j) dq_k z_k x (c - o_j) + sum_(k >= j) dq_k z_k x (c - o_k), so with
+        |c - o_k| <= D_k, |dv/dt| <= B. So f is G-Lipschitz on [0, 1], its maximum is at most
+        (f(0) + f(1) + G) / 2, and that is a bound on the speed everywhere in the step: any
+        part of the step of length tau moves a point at most tau times it, which is what the
+        advancement within a step in :meth:`check_path` needs too.
+        """
+        c_h, r, D = self._rigid_tool
+        qs = np.asarray(qs, dtype=float)
+        # the joint frames in a (row, column, sample) layout: a chain of small products over
+        # the samples, several times quicker than numpy's stacked 4 x 4 matmul (joint_frames)
+        P0, P1, P2 = self._origin_terms_soa
+        A = P0 + P1 * np.cos(qs).T[:, None, None] + P2 * np.sin(qs).T[:, None, None]  # (6, 4, 4, n)
+        F = np.empty_like(A)
+        F[0] = A[0]
+        for k in range(1, 6):
+            np.einsum("imn,mjn->ijn", F[k - 1], A[k], out=F[k])
+        z, o = F[:, :3, 2], F[:, :3, 3]  # (6, 3, n)
+        c = np.einsum("ijn,j->in", F[5, :3], c_h)  # (3, n)
+        lever = c - o
+        zc = np.empty_like(z)  # z_j x (c - o_j)
+        for i, (j, k) in enumerate(((1, 2), (2, 0), (0, 1))):
+            zc[:, i] = z[:, j] * lever[:, k] - z[:, k] * lever[:, j]
+        dq = np.diff(qs, axis=0).T  # (6, n - 1)
+        f = 0.0
+        for ends in (slice(0, -1), slice(1, None)):
+            w = np.einsum("jn,jin->in", dq, z[:, :, ends])
+            v = np.einsum("jn,jin->in", dq, zc[:, :, ends])
+            f = f + np.sqrt(np.einsum("in,in->n", v, v)) + r * np.sqrt(np.einsum("in,in->n", w, w))
+        a = np.abs(dq)
+        before = np.cumsum(a, axis=0) - a  # S_j
+        after = np.cumsum((a * D[:, None])[::-1], axis=0)[::-1]  # sum_(k >= j) |dq_k| D_k
+        growth = np.einsum("jn,jn->n", a, (2 * D[:, None] + r) * before + after)
+        return (f + growth) / 2
