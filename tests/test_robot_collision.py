@@ -284,7 +284,9 @@ def test_swept_tool_clearance_is_a_lower_bound(robot):
             M = start.copy()
             M[:3, 3] = start[:3, 3] + f * (end[:3, 3] - start[:3, 3])
             samples.append(checker.tool_clearance(M)[0])
-        assert bound <= min(samples) + 1e-9
+        # (GJK's tolerance: the bound's distances come from coal directly, tool_clearance's
+        # through Pinocchio's geometry model, both to 1e-6 m)
+        assert bound <= min(samples) + 1e-6
 
 
 def _plain_swept_tool_clearance(checker, A, B, depth=6):

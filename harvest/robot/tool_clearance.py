@@ -27,38 +27,52 @@ class ToolClearance:
         self._obstacle_cache = None
         self.tool_parts = [k for k, p in enumerate(parts) if p.group == 7]
         self._X_K_parts = [self._X_J6_K_inv @ gm.geometryObjects[k].placement.homogeneous for k in self.tool_parts]
+        # the cutter parts and the obstacles in a model of their own, every (part, obstacle)
+        # pair, parts first (tool_clearance)
+        import pinocchio as pin
+
+        tool_gm = pin.GeometryModel()
+        for k in self.tool_parts + self._obstacle_ids:
+            tool_gm.addGeometryObject(pin.GeometryObject(gm.geometryObjects[k]))
+        n_tool = len(self.tool_parts)
+        self._tool_pair_names = []
+        for a, k in enumerate(self.tool_parts):
+            for b, o in enumerate(self._obstacle_ids, start=n_tool):
+                tool_gm.addCollisionPair(pin.CollisionPair(a, b))
+                self._tool_pair_names.append(f"{gm.geometryObjects[k].name}-{gm.geometryObjects[o].name}")
+        self._tool_model = (tool_gm, pin.GeometryData(tool_gm))
         self._tool_and_wrist = [k for k, p in enumerate(parts) if p.group >= 6]
         self._all_obstacles = [k for k, p in enumerate(parts) if p.group < 0]
 
     def tool_clearance(self, X_B_K, stop_below: float = -np.inf) -> tuple[float, str]:
         """(smallest distance [m], pair) between the cutter alone, placed at the TCP pose
         X_B_K (no IK needed), and the obstacles (not the floor, not the arm). With
-        ``stop_below`` it returns as soon as one pair is closer than that (a rejection)."""
-        import coal
+        ``stop_below``, where a pair is closer than that, the first such pair (cutter parts in
+        order, each against the obstacles in order) and its distance: a rejection."""
+        import pinocchio as pin
 
         if not self.tool_parts:
             return np.inf, ""
         M = X_B_K.as_matrix() if hasattr(X_B_K, "as_matrix") else np.asarray(X_B_K)
-        objs = self.geom_model.geometryObjects
-        obstacles = self._obstacle_cache
-        if obstacles is None:
-            obstacles = self._obstacle_cache = [
-                (o, objs[o].geometry, coal.Transform3s(objs[o].placement.rotation, objs[o].placement.translation))
-                for o in self._obstacle_ids]
-        best, best_pair = np.inf, ""
-        req, res = self._req, self._res
-        for k, X_K_part in zip(self.tool_parts, self._X_K_parts):
+        # every pair in one native call (a geometry model of the cutter parts and the
+        # obstacles alone, the parts placed from the TCP pose): ~2x quicker than a Python loop
+        # over coal.distance; the obstacles' placements are copied in when they moved
+        gm, gd = self._tool_model
+        if self._obstacle_cache is None:
+            objs = self.geom_model.geometryObjects
+            for local, o in enumerate(self._obstacle_ids, start=len(self.tool_parts)):
+                gd.oMg[local] = objs[o].placement
+            self._obstacle_cache = True
+        for local, X_K_part in enumerate(self._X_K_parts):
             part = M @ X_K_part
-            tf_a = coal.Transform3s(part[:3, :3], part[:3, 3])
-            geom = objs[k].geometry
-            for o, g_o, tf_o in obstacles:
-                res.clear()
-                d = coal.distance(geom, tf_a, g_o, tf_o, req, res)
-                if d < best:
-                    best, best_pair = d, f"{objs[k].name}-{objs[o].name}"
-                    if d < stop_below:
-                        return float(best), best_pair
-        return float(best), best_pair
+            gd.oMg[local] = pin.SE3(part[:3, :3], part[:3, 3])
+        k = pin.computeDistances(gm, gd)
+        results = gd.distanceResults
+        best = results[k].min_distance
+        if best < stop_below:
+            k = next(i for i, r in enumerate(results) if r.min_distance < stop_below)
+            best = results[k].min_distance
+        return float(best), self._tool_pair_names[k]
 
     def tool_clearance_upper_bounds(self, Ms: np.ndarray, spacing_m: float = 0.004) -> tuple[np.ndarray, list]:
         """(bounds (C,) [m], pair names) for C cutter poses ``Ms`` (C, 4, 4): upper bounds on
