@@ -152,10 +152,10 @@ def ur_ik_flange(m: np.ndarray, d, a, theta6_if_singular: float = 0.0) -> np.nda
 def wrap_near(q: np.ndarray, seed: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Shift every joint of ``q`` (k, n) by multiples of 2 pi to the value nearest ``seed``
     that lies in ``[lower, upper]``. Returns (shifted, ok) where ``ok[i]`` says row i fits."""
-    k = np.round((seed - q) / TWO_PI)
-    w = q + TWO_PI * k
-    w = np.where(w > upper, w - TWO_PI, w)
-    w = np.where(w < lower, w + TWO_PI, w)
+    # (ufuncs in place of np.round and np.where: the same values, less overhead per IK solve)
+    w = q + TWO_PI * np.rint((seed - q) / TWO_PI)
+    w -= TWO_PI * (w > upper)
+    w += TWO_PI * (w < lower)
     ok = ((w >= lower - 1e-12) & (w <= upper + 1e-12)).all(axis=1)
     return w, ok
 
