@@ -132,6 +132,7 @@ class Planner:
         self._reach = abs(a[1]) + abs(a[2]) + abs(d[3]) + np.linalg.norm(robot.X_T_K.translation) + d[5]
         self._shoulder = np.array([0.0, 0.0, d[0]])
         self.solver = IKSolver(robot, min_singular_value=s.min_singular_value)
+        self._drop_cache: dict = {}  # (drop_candidates: what the drop and next configurations fix)
         half = s.stem_length_m / 2 + s.stem_radius_m
         obstacles = [Cylinder((0.0, 0.0, -10.0), (0.0, 0.0, 1.0), s.stem_radius_m, half, "stem"),
                      Cylinder((0.0, 0.0, -11.0), (0.0, 0.0, 1.0), s.stem_radius_m, half, "stem_below"),
@@ -230,7 +231,8 @@ class Planner:
     def drop_candidates(self, q_retreat, q_drop, q_next) -> list:
         """Drop configurations to try, best first (:func:`harvest.planning.workspace.drop_candidates`)."""
         return drop_candidates(self.robot, self.solver, self.limits, self._position_limits,
-                               self.settings.drop_window_m, q_retreat, q_drop, q_next, self.settings.dt)
+                               self.settings.drop_window_m, q_retreat, q_drop, q_next, self.settings.dt,
+                               self._drop_cache)
 
     def _plan_through(self, node, cut: CutPose, q_start, q_drop, timings, q_next=None) -> CyclePlan | CheckFailure:
         """Segments built and checked in order, each at most twice: first passing through its

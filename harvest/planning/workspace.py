@@ -26,13 +26,15 @@ def drop_configuration(robot: RobotModel) -> np.ndarray:
 
 
 def drop_candidates(robot: RobotModel, solver, limits, position_limits, window_m, q_retreat, q_drop, q_next,
-                    dt: float = 0.002) -> list:
+                    dt: float = 0.002, cache: dict | None = None) -> list:
     """Drop configurations to try, best first: the drop pose ``q_drop``, preceded by one inside
     the drop window (half-sizes ``window_m`` [m] in B around the drop pose's TCP) when that makes
     retreat -> drop -> ``q_next`` quicker (the moves' Ruckig durations at ``limits``). That one is
     the IK solution, seeded half-way between the retreat and next configurations, for that
     half-way configuration's cutter orientation (the truss falls whatever it is) at its TCP
-    position clamped into the window. Without ``q_next`` or a window: ``[q_drop]``."""
+    position clamped into the window. Without ``q_next`` or a window: ``[q_drop]``. ``cache``: a
+    dict kept across calls with the same robot and limits (a planner's), where what depends on
+    ``q_drop`` and ``q_next`` alone is kept (the drop pose's TCP, the move drop -> next)."""
     from harvest.planning.trajectory import move_duration
     from harvest_core.errors import PlanningError
     from harvest_core.transforms import Transform
@@ -40,9 +42,14 @@ def drop_candidates(robot: RobotModel, solver, limits, position_limits, window_m
     half = np.asarray(window_m, float)
     if q_next is None or not np.any(half > 0):
         return [q_drop]
+    cache = {} if cache is None else cache
     q_mid = (np.asarray(q_retreat, float) + q_next) / 2
     X_mid = robot.fk(q_mid)
-    centre = robot.fk(q_drop).translation
+    key = (np.asarray(q_drop, float).tobytes(), np.asarray(q_next, float).tobytes(), dt)
+    if key not in cache:
+        cache.clear()  # (one drop pose and next configuration at a time)
+        cache[key] = robot.fk(q_drop).translation, move_duration(q_drop, q_next, limits, dt)
+    centre, drop_to_next = cache[key]
     target = Transform(X_mid.rotation, np.clip(X_mid.translation, centre - half, centre + half))
     try:
         q = solver.solve(target, q_mid).q
@@ -51,10 +58,9 @@ def drop_candidates(robot: RobotModel, solver, limits, position_limits, window_m
     if not position_limits.within(q):
         return [q_drop]
 
-    def via(q_d) -> float:
-        return move_duration(q_retreat, q_d, limits, dt) + move_duration(q_d, q_next, limits, dt)
-
-    return [q, q_drop] if via(q) < via(q_drop) - dt else [q_drop]
+    via_window = move_duration(q_retreat, q, limits, dt) + move_duration(q, q_next, limits, dt)
+    via_drop = move_duration(q_retreat, q_drop, limits, dt) + drop_to_next
+    return [q, q_drop] if via_window < via_drop - dt else [q_drop]
 
 
 def synthetic_node(rng: np.random.Generator, robot: RobotModel) -> NodeKeypoints:
