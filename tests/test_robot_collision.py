@@ -244,8 +244,10 @@ def test_distances_match_geometry(robot):
     X = robot.fk(q)
     checker2 = CollisionChecker(robot, (Sphere(tuple(X.translation), 0.02, "ball"),), 0.0)
     assert not checker2.is_free(q)
+    assert checker2.tool_clearance(X)[0] < 0  # (the cutter alone, placed by the TCP pose)
     set_obstacle_pose(checker2, "ball", np.eye(3), X.translation + [0, 0, 1.0])
     assert checker2.is_free(q)
+    assert checker2.tool_clearance(X)[0] > 0.5  # (its own model follows the move)
 
 
 def test_path_check_is_as_safe_as_dense_sampling(robot):

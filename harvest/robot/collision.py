@@ -355,6 +355,6 @@ def set_obstacle_pose(checker: CollisionChecker, name: str, rotation, translatio
         raise InputError(f"no obstacle named {name!r}; known: {[p.name for p in checker.parts if p.group < 0]}")
     placement = pin.SE3(np.asarray(rotation, float).copy(), np.asarray(translation, float).copy())
     checker.geom_model.geometryObjects[gid].placement = placement
-    checker._obstacle_cache = None
+    checker._tool_obstacles_placed = False
     for sub, _data in checker._class_models.values():
         sub.geometryObjects[gid].placement = placement

@@ -24,7 +24,7 @@ class ToolClearance:
         self._X_J6_K_inv = np.linalg.inv(j6_K)
         self._obstacle_ids = [k for k, p in enumerate(parts) if p.group == -1]
         self._req, self._res = coal.DistanceRequest(), coal.DistanceResult()
-        self._obstacle_cache = None
+        self._tool_obstacles_placed = False  # (tool_clearance: copied into its model since they last moved)
         self.tool_parts = [k for k, p in enumerate(parts) if p.group == 7]
         self._X_K_parts = [self._X_J6_K_inv @ gm.geometryObjects[k].placement.homogeneous for k in self.tool_parts]
         # the cutter parts and the obstacles in a model of their own, every (part, obstacle)
@@ -58,11 +58,11 @@ class ToolClearance:
         # obstacles alone, the parts placed from the TCP pose): ~2x quicker than a Python loop
         # over coal.distance; the obstacles' placements are copied in when they moved
         gm, gd = self._tool_model
-        if self._obstacle_cache is None:
+        if not self._tool_obstacles_placed:
             objs = self.geom_model.geometryObjects
             for local, o in enumerate(self._obstacle_ids, start=len(self.tool_parts)):
                 gd.oMg[local] = objs[o].placement
-            self._obstacle_cache = True
+            self._tool_obstacles_placed = True
         for local, X_K_part in enumerate(self._X_K_parts):
             part = M @ X_K_part
             gd.oMg[local] = pin.SE3(part[:3, :3], part[:3, 3])
