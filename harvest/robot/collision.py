@@ -257,7 +257,8 @@ class CollisionChecker(MotionBounds, ToolClearance):
         travel = dict(zip(("tool", "arm", "self"), cum.tolist()))
         # each class keeps its own certified window: it is evaluated again only where its
         # window ends (most checks then query one class, not three)
-        classes = [(m, d, travel[k]) for k, (m, d) in self._class_models.items() if not (skip_tool and k == "tool")]
+        keys = [k for k in self._class_models if not (skip_tool and k == "tool")]
+        classes = [(*self._class_models[k], travel[k]) for k in keys]
         if not classes:
             return PathCheck(True, -1, 0, np.inf, "")
         model, data = self.robot.model, self.robot.data
@@ -271,9 +272,8 @@ class CollisionChecker(MotionBounds, ToolClearance):
         # the stem), the next RIGID_WINDOW steps get the tool's rigid-body bound too
         # (rigid_tool_steps: ~0.2 ms for them, worth it only there; a smaller valid bound ahead
         # of the certified windows leaves the check complete)
-        tool_gm = self._class_models.get("tool", (None,))[0]
-        use_rigid = not skip_tool and self.rigid_tool_bound and self._rigid_tool is not None
-        tool_class = next((c for c, (gm, _gd, _col) in enumerate(classes) if gm is tool_gm), -1) if use_rigid else -1
+        use_rigid = "tool" in keys and self.rigid_tool_bound and self._rigid_tool is not None
+        tool_class = keys.index("tool") if use_rigid else -1
         rigid_upto = 0  # (the samples before have the rigid-body bound already)
         certified = [-1] * nc  # last sample index each class has certified
         checks, best, best_at = 0, np.inf, None

@@ -111,7 +111,7 @@ class MotionBounds:
         turn = np.zeros((4, 4))
         turn[1, 0], turn[0, 1] = 1.0, -1.0
         self._origin_terms = np.stack([origins @ np.diag([0.0, 0.0, 1.0, 1.0]), origins @ np.diag([1.0, 1.0, 0.0, 0.0]),
-                                       origins @ turn])  # (3, 6, 4, 4)
+                                       origins @ turn])[..., None]  # (3, 6, 4, 4, 1): the sample axis last
         # U[k, j, g] = R[k, g] for k > j: the joints after j, whose motion changes the distance
         # of group g's points from joint j's axis
         # Three more columns for the self pairs: groups 5-7 without joint 1. Joint 1 turns the
@@ -133,7 +133,6 @@ class MotionBounds:
             for j in range(k):
                 U[k, j] = R_ext[k]
         self._after = U.reshape(6, 66)
-        self._origin_terms_soa = self._origin_terms[..., None]  # (3, 6, 4, 4, 1): the sample axis last
         # the tool (wrist 3 and the cutter: every part of groups >= 6 hangs on joint 6) as one
         # rigid body for :meth:`rigid_tool_steps`: a centre c in joint 6's frame, the radius r
         # of every tool point around it, and D[j] >= |c - o_j| in every configuration (the
@@ -160,14 +159,20 @@ class MotionBounds:
         joint k's frame is the previous one times its URDF origin O_k times Rz(q_k), and
         O_k Rz(q) = O_k D + cos(q) O_k C + sin(q) O_k S (D = diag(0, 0, 1, 1), C = diag(1, 1,
         0, 0), S the 90 deg turn in the xy block)."""
+        return np.ascontiguousarray(self._frames_by_sample(qs).transpose(3, 0, 1, 2))
+
+    def _frames_by_sample(self, qs) -> np.ndarray:
+        """(6, 4, 4, m): :meth:`joint_frames` with the sample axis last, where the chain is a few
+        small products over all samples at once (several times quicker than numpy's stacked 4 x 4
+        matmul)."""
         qs = np.asarray(qs, dtype=float)
-        P = self._origin_terms
-        A = P[0] + np.cos(qs)[:, :, None, None] * P[1] + np.sin(qs)[:, :, None, None] * P[2]  # (m, 6, 4, 4)
-        out = np.empty_like(A)
-        M = out[:, 0] = A[:, 0]
+        P0, P1, P2 = self._origin_terms
+        A = P0 + P1 * np.cos(qs).T[:, None, None] + P2 * np.sin(qs).T[:, None, None]  # (6, 4, 4, m)
+        F = np.empty_like(A)
+        F[0] = A[0]
         for k in range(1, 6):
-            M = out[:, k] = M @ A[:, k]
-        return out
+            np.einsum("imn,mjn->ijn", F[k - 1], A[k], out=F[k])
+        return F
 
     def axis_distances(self, qs) -> np.ndarray:
         """(m, 6, 8) [m]: at each row of ``qs``, the largest distance of any point of group g
@@ -275,14 +280,7 @@ class MotionBounds:
         """
         c_h, r, D = self._rigid_tool
         qs = np.asarray(qs, dtype=float)
-        # the joint frames in a (row, column, sample) layout: a chain of small products over
-        # the samples, several times quicker than numpy's stacked 4 x 4 matmul (joint_frames)
-        P0, P1, P2 = self._origin_terms_soa
-        A = P0 + P1 * np.cos(qs).T[:, None, None] + P2 * np.sin(qs).T[:, None, None]  # (6, 4, 4, n)
-        F = np.empty_like(A)
-        F[0] = A[0]
-        for k in range(1, 6):
-            np.einsum("imn,mjn->ijn", F[k - 1], A[k], out=F[k])
+        F = self._frames_by_sample(qs)  # (6, 4, 4, n)
         z, o = F[:, :3, 2], F[:, :3, 3]  # (6, 3, n)
         c = np.einsum("ijn,j->in", F[5, :3], c_h)  # (3, n)
         lever = c - o
